@@ -1,0 +1,1 @@
+"""Device interfaces (Arm, Camera, TactileSensor), their backends and the rig factory."""

@@ -1,0 +1,109 @@
+"""Loading configuration from a TOML file, ``SSVTP_...`` environment variables and flags.
+
+Precedence, lowest first: model defaults, the TOML file, the environment, explicit overrides
+(command-line flags). Environment names nest with double underscores:
+``SSVTP_RIG__STAMP__FORCE_N=25`` sets ``rig.stamp.force_n``. Values are read as JSON when they
+parse as JSON (numbers, booleans, lists), else as plain strings.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+from pydantic import BaseModel, ValidationError
+
+from schemas.errors import ConfigError
+
+ENV_PREFIX = "SSVTP_"
+M = TypeVar("M", bound=BaseModel)
+
+
+def describe_validation_error(err: ValidationError, source: str = "configuration") -> str:
+    """One sentence per problem: where it is, what is wrong, and the value that was given."""
+    lines = [f"invalid {source}:"]
+    for problem in err.errors():
+        where = ".".join(str(part) for part in problem["loc"]) or "(top level)"
+        message = problem["msg"]
+        given = problem.get("input")
+        if problem["type"] == "missing":
+            lines.append(f"  - {where} is required but was not given")
+        elif problem["type"] == "extra_forbidden":
+            lines.append(f"  - {where} is not a known setting (check the spelling)")
+        else:
+            lines.append(f"  - {where}: {message} (got {given!r})")
+    return "\n".join(lines)
+
+
+def _deep_merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in extra.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), dict):
+            merged[key] = _deep_merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def _parse_env_value(raw: str) -> Any:
+    try:
+        return json.loads(raw)
+    except json.JSONDecodeError:
+        return raw
+
+
+def env_overrides(environ: Mapping[str, str], prefix: str = ENV_PREFIX) -> dict[str, Any]:
+    """Nested settings from ``SSVTP_A__B=value`` variables."""
+    tree: dict[str, Any] = {}
+    for name, raw in environ.items():
+        if not name.startswith(prefix) or name == prefix:
+            continue
+        path = [part.lower() for part in name[len(prefix) :].split("__") if part]
+        node = tree
+        for part in path[:-1]:
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise ConfigError(f"environment variable {name} conflicts with another one")
+            node = child
+        node[path[-1]] = _parse_env_value(raw)
+    return tree
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    try:
+        with path.open("rb") as stream:
+            return tomllib.load(stream)
+    except FileNotFoundError:
+        raise ConfigError(f"configuration file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"configuration file {path} is not valid TOML: {err}") from None
+
+
+def load_config(
+    model: type[M],
+    path: Path | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    environ: Mapping[str, str] | None = None,
+    env_section: str | None = None,
+) -> M:
+    """Build ``model`` from defaults, ``path``, the environment and ``overrides``.
+
+    ``env_section`` restricts the environment to one subtree (e.g. ``"rig"``) when ``model`` is
+    that section's model rather than the whole configuration.
+    """
+    data: dict[str, Any] = read_toml(path) if path is not None else {}
+    env = env_overrides(os.environ if environ is None else environ)
+    if env_section is not None:
+        env = env.get(env_section, {})
+    data = _deep_merge(data, env)
+    if overrides:
+        data = _deep_merge(data, overrides)
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        source = f"configuration ({path})" if path is not None else "configuration"
+        raise ConfigError(describe_validation_error(err, source)) from None

@@ -1,0 +1,1 @@
+"""One module per ``ssvtp`` subcommand; each defines ``register(subparsers)``."""
