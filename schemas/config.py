@@ -15,9 +15,11 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from schemas.collector import CollectorConfig
 from schemas.errors import ConfigError
+from schemas.rig import RigConfig
 
 ENV_PREFIX = "SSVTP_"
 M = TypeVar("M", bound=BaseModel)
@@ -107,3 +109,12 @@ def load_config(
     except ValidationError as err:
         source = f"configuration ({path})" if path is not None else "configuration"
         raise ConfigError(describe_validation_error(err, source)) from None
+
+
+class Settings(BaseModel):
+    """The whole configuration file: one section per concern."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    rig: RigConfig = Field(default_factory=RigConfig)
+    collector: CollectorConfig = Field(default_factory=CollectorConfig)

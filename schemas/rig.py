@@ -17,14 +17,18 @@ from schemas.sim import SimConfig
 
 
 class Workspace(BaseModel):
-    """The box the tools may visit, in the workspace frame (metres)."""
+    """The box the tool centre point may visit, in the workspace frame (metres).
+
+    Larger than the 0.5 m surface: with the camera over an edge point, the tactile sensor (the
+    tool centre point) hangs a mount offset beyond it.
+    """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    x_min: float = 0.0
-    x_max: float = 0.5
-    y_min: float = 0.0
-    y_max: float = 0.5
+    x_min: float = -0.1
+    x_max: float = 0.6
+    y_min: float = -0.1
+    y_max: float = 0.6
     z_min: float = Field(-0.005, description="lowest tactile contact height (below the table top)")
     z_max: float = 0.25
     table_z: float = Field(0.0, description="height of the bare table top under the surface")
