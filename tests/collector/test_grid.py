@@ -1,3 +1,4 @@
+import itertools
 import math
 
 import numpy as np
@@ -37,7 +38,7 @@ def test_serpentine_order_keeps_travel_short() -> None:
     points = plan_round(grid, 5)
     steps = [
         math.hypot(b.planned_x - a.planned_x, b.planned_y - a.planned_y)
-        for a, b in zip(points, points[1:], strict=False)
+        for a, b in itertools.pairwise(points)
     ]
     # every step goes to a lattice neighbour: along the row, or up one row at the row's end
     assert max(steps) == pytest.approx(0.02, abs=1e-9)

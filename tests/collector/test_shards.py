@@ -203,5 +203,5 @@ def test_flipped_byte_is_caught_by_crc_validation(tmp_path: Path) -> None:
     data = bytearray(path.read_bytes())
     data[ends[0] - 2000] ^= 0xFF  # inside the first sample's chunk
     path.write_bytes(bytes(data))
-    with pytest.raises(Exception, match="(?i)crc"):
+    with pytest.raises(Exception, match=r"(?i)crc"):
         scan_shard(path, validate_crcs=True)
