@@ -1,0 +1,53 @@
+from pathlib import Path
+
+import pytest
+
+from schemas.config import Settings, load_config
+from schemas.errors import ConfigError
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_example_config_loads() -> None:
+    settings = load_config(Settings, REPO / "ops" / "collector.example.toml", environ={})
+    assert settings.collector.target_pairs == 4500
+    assert settings.rig.arm.type == "sim"
+
+
+def test_precedence_defaults_file_env_flags(tmp_path: Path) -> None:
+    path = tmp_path / "c.toml"
+    path.write_text("[collector]\ntarget_pairs = 10\nseed = 3\n")
+    env = {"SSVTP_COLLECTOR__TARGET_PAIRS": "20", "SSVTP_RIG__STAMP__FORCE_N": "25.5"}
+    settings = load_config(Settings, path, overrides={"collector": {"seed": 9}}, environ=env)
+    assert settings.collector.target_pairs == 20
+    assert settings.collector.seed == 9
+    assert settings.rig.stamp.force_n == 25.5
+
+
+def test_backend_chosen_by_name_from_config(tmp_path: Path) -> None:
+    path = tmp_path / "c.toml"
+    path.write_text('[rig.arm]\ntype = "ur5"\nhost = "10.0.0.2"\n')
+    settings = load_config(Settings, path, environ={})
+    assert settings.rig.arm.type == "ur5"
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("[rig.stamp]\nforce_n = -1\n", r"rig\.stamp\.force_n: Input should be greater than 0"),
+        ("[collector]\ntarget = 5\n", r"collector\.target is not a known setting"),
+        ('[rig.arm]\ntype = "ur5"\n', r"rig\.arm\.ur5\.host is required"),
+        ('[rig.arm]\ntype = "kuka"\n', r"rig\.arm"),
+        ("[collector\n", r"not valid TOML"),
+    ],
+)
+def test_bad_values_read_like_sentences(tmp_path: Path, text: str, expected: str) -> None:
+    path = tmp_path / "c.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=expected):
+        load_config(Settings, path, environ={})
+
+
+def test_missing_file_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(Settings, tmp_path / "nope.toml", environ={})
