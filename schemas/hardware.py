@@ -40,6 +40,11 @@ class UR5Config(_BackendConfig):
         (0.0, 0.0, 0.0),
         description="robot base-frame position (m) of the workspace frame's origin; axes parallel",
     )
+    force_sign: Literal[1, -1] = Field(
+        1,
+        description="sign that turns the base-frame TCP force z into pressing-positive "
+        "(+1 when the surface pushing the tool up reads +Fz; check once with a hand push)",
+    )
 
 
 ArmConfig = Annotated[SimArmConfig | UR5Config, Field(discriminator="type")]

@@ -6,6 +6,7 @@ import argparse
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -14,7 +15,10 @@ from schemas.config import Settings, load_config
 from schemas.sim import SCENE_PRESETS
 
 PROGRESS_EVERY_S = 10.0
-LOGGED_EVENT_KINDS = {"state", "round", "prompt", "fault", "skip", "info"}
+EVENT_POLL_S = 0.2
+# every acknowledged sample is logged: one line per few seconds on a real rig, and the journal
+# then says exactly what was acknowledged before any crash
+LOGGED_EVENT_KINDS = {"state", "round", "prompt", "fault", "skip", "info", "sample"}
 
 
 def register(subparsers: Any) -> None:
@@ -69,9 +73,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     # imported here so `ssvtp --help` stays fast
     from api.app import create_app
-    from api.server import start_server
-
     from api.auth import ensure_token
+    from api.server import start_server
     from collector.board import StatusBoard
     from collector.daemon import CollectorDaemon, initial_status
     from hardware.registry import make_rig
@@ -131,21 +134,22 @@ def _print_progress(board: Any, done: threading.Event) -> None:
     """Log lines for the terminal and the journal: events as they come, progress periodically."""
     seen = 0
     last_count = -1
+    next_progress = 0.0
     while True:
+        finished = done.wait(EVENT_POLL_S)
         for event in board.events_since(seen):
             seen = event.seq
             if event.kind in LOGGED_EVENT_KINDS:
                 print(f"[{event.kind}] {event.message}", flush=True)
         status = board.snapshot()
-        if status.acknowledged != last_count:
+        now = time.monotonic()
+        if status.acknowledged != last_count and (now >= next_progress or finished):
             last_count = status.acknowledged
+            next_progress = now + PROGRESS_EVERY_S
             rate = f"{status.rate_per_min:.1f}/min" if status.rate_per_min else "-"
-            eta = f"ETA {status.eta_s / 60:.1f} min" if status.eta_s else ""
+            eta = f", ETA {status.eta_s / 60:.1f} min" if status.eta_s else ""
             print(
-                f"[progress] {status.acknowledged}/{status.target} pairs, {rate} {eta}", flush=True
+                f"[progress] {status.acknowledged}/{status.target} pairs, {rate}{eta}", flush=True
             )
-        if done.wait(PROGRESS_EVERY_S):
-            for event in board.events_since(seen):
-                if event.kind in LOGGED_EVENT_KINDS:
-                    print(f"[{event.kind}] {event.message}", flush=True)
+        if finished:
             return
