@@ -356,6 +356,11 @@ def numbered_frame(index: int, height: int, width: int) -> Image:
     return np.full((height, width, 3), index % 256, dtype=np.uint8)
 
 
+def frame_index(value: int, device: FakeCaptureDevice) -> int:
+    """The newest produced frame number that a :func:`numbered_frame` value can stand for."""
+    return max(i for i in device.produced_wall_ns if i % 256 == value)
+
+
 @dataclass
 class FakeCaptureDevice:
     """A V4L2 capture device producing numbered frames in real time."""
@@ -370,6 +375,8 @@ class FakeCaptureDevice:
     refuse: set[int] = field(default_factory=set)
     readback: dict[int, float] = field(default_factory=dict)
     plugged: bool = True
+    stalled: bool = False  # streaming but no frames arrive (a hung sensor)
+    prefill_age_s: float = 0.0  # the stream started this long before open: a full, stale ring
     opens: int = 0
     set_calls: list[tuple[int, float]] = field(default_factory=list)
     produced_wall_ns: dict[int, int] = field(default_factory=dict)
@@ -393,7 +400,7 @@ class FakeVideoCapture:
                 cv2.CAP_PROP_FRAME_HEIGHT: float(device.height),
                 cv2.CAP_PROP_FPS: 1.0 / device.period_s,
             }
-        self._start = time.monotonic()
+        self._start = time.monotonic() - (device.prefill_age_s if device is not None else 0.0)
         self._mono_offset_ns = time.time_ns() - time.monotonic_ns()
         self._considered = -1  # the last frame index handed to the ring (or dropped)
         self._ring: deque[int] = deque()
@@ -420,6 +427,12 @@ class FakeVideoCapture:
         if not self.opened or dev is None or not dev.plugged:
             return False
         while True:
+            if dev.stalled:
+                stalled_since = time.monotonic()
+                while dev.stalled:  # V4L2's select() would give up after its timeout
+                    time.sleep(0.002)
+                    if self.released or time.monotonic() - stalled_since > 2.0:
+                        return False
             with self._lock:
                 now = time.monotonic()
                 self._produce_until(now)
@@ -428,7 +441,7 @@ class FakeVideoCapture:
                     return True
                 next_at = self._start + (self._considered + 1) * dev.period_s
             time.sleep(max(0.0, next_at - time.monotonic()) + 1e-5)
-            if not dev.plugged:
+            if not dev.plugged or self.released:
                 return False
 
     def retrieve(self) -> tuple[bool, Image | None]:
