@@ -101,8 +101,20 @@ def events(
     board: Board,
     after: Annotated[int, Query(ge=0, description="only events with a larger seq")] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 200,
-) -> list[CollectorEvent]:
-    return board.events_since(after, limit=limit)
+) -> Response:
+    body = ",".join(event_json(item) for item in board.events_since(after, limit=limit))
+    return Response(content=f"[{body}]", media_type="application/json")
+
+
+def _jsonable(value: object) -> object:
+    """numpy scalars and arrays in an event's free-form data become plain JSON, anything else
+    its repr: one odd value must not break the stream for every viewer."""
+    tolist = getattr(value, "tolist", None)
+    return tolist() if callable(tolist) else repr(value)
+
+
+def event_json(item: CollectorEvent) -> str:
+    return item.model_dump_json(fallback=_jsonable)
 
 
 def _sse(*, data: str, event: str | None = None, id: int | None = None) -> bytes:
@@ -144,7 +156,7 @@ async def _event_stream(
             while True:  # drain a long backlog in one go, 200 at a time
                 batch = board.events_since(last_seq)
                 for item in batch:
-                    chunks.append(_sse(id=item.seq, event=item.kind, data=item.model_dump_json()))
+                    chunks.append(_sse(id=item.seq, event=item.kind, data=event_json(item)))
                     last_seq = item.seq
                 if len(batch) < 200:
                     break

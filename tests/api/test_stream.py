@@ -8,6 +8,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import httpx
+import numpy as np
 
 from api.server import RunningServer
 from collector.board import StatusBoard
@@ -140,3 +141,15 @@ def test_server_stops_with_a_stream_open(make_server: ServerFactory, board: Stat
         assert running.app.state.stream_settings.open_streams == 1
         running.stop()
     assert not running.thread.is_alive()
+
+
+def test_numpy_values_in_event_data_do_not_break_the_log(
+    client: httpx.Client, board: StatusBoard
+) -> None:
+    board.event("sample", "force reached", force_n=np.float32(20.5), pose=np.arange(3))
+    board.event("info", "next")
+    listed = client.get("/api/v1/collector/events").json()
+    assert listed[0]["data"] == {"force_n": 20.5, "pose": [0, 1, 2]}
+    streamed = [g for g in collect(client, 3) if g.event != "status"]
+    assert [g.id for g in streamed] == ["1", "2"]
+    assert json.loads(streamed[0].data or "")["data"]["force_n"] == 20.5
