@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 from collector.grid import GridPoint
 from hardware.base import CameraFrame, TactileFrame
-from hardware.errors import HardwareError
+from hardware.errors import ContactNotFoundError, HardwareError
 from hardware.registry import Rig
 from schemas.collector import CollectorConfig
 from schemas.errors import SsvtpError
@@ -104,6 +104,11 @@ class CaptureRoutine:
             tactile = rig.tactile.read()
             force = arm.force()
             true_tactile = truth.true_tactile_pose() if truth is not None else None
+        except ContactNotFoundError as err:
+            # nothing to stamp here (a hole, an edge, a too-soft spot): a bad point, not a fault;
+            # the daemon faults if it happens point after point
+            self._retract()
+            raise SampleRejectedError(str(err)) from err
         except HardwareError:
             # leave the surface if the arm still can, so a fault does not leave the pad pressed;
             # the original fault is what the operator must see

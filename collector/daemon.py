@@ -17,6 +17,7 @@ import time
 import uuid
 from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import NamedTuple
@@ -25,7 +26,7 @@ import numpy as np
 
 from collector.board import Command, Coverage, StatusBoard
 from collector.capture import Capture, CaptureRoutine, SampleRejectedError
-from collector.faults import DISK_LOW, FaultAdvice, advice_for
+from collector.faults import DISK_LOW, REPEATED_SKIPS, FaultAdvice, advice_for
 from collector.grid import GridPoint, plan_round, round_seed
 from collector.notify import WebhookNotifier
 from collector.progress import RoundState, ShardIndex, load_index
@@ -59,6 +60,16 @@ from schemas.wire import pose_in_frame, raw_image
 
 COMMAND_POLL_S = 0.2
 RATE_WINDOW = 50  # acknowledged samples the rate is measured over
+
+
+@dataclass(frozen=True)
+class SampleTiming:
+    """Where one sample's time went, for the benchmarks and the status."""
+
+    store_s: float  # frames in hand -> acknowledged (encode, write, flush, fsync, publish)
+    fsync_s: float  # of which fsync
+    capture_wall_s: float  # the capture routine in wall time (sim rendering included)
+    robot_s: float  # rig-clock time from the end of the previous sample to this one
 
 
 class DiskUsage(NamedTuple):
@@ -104,6 +115,9 @@ class CollectorDaemon:
         self._index = ShardIndex()
         self._round: RoundState | None = None
         self._plan: list[GridPoint] = []
+        self.timings: deque[SampleTiming] = deque(maxlen=100_000)
+        self._last_sample_clock_ns: int | None = None
+        self._consecutive_skips = 0
         self._notifier = (
             WebhookNotifier(config.http.webhook_url, self._log_info)
             if config.http.webhook_url
@@ -229,9 +243,12 @@ class CollectorDaemon:
             self._check_disk()
             writer = self._shard_for(round_state)  # before the stamp: the background is no-contact
             self._update_coverage(current=point.index)
+            started = time.perf_counter()
             capture = self._capture_with_retry(point)
             if capture is not None:
+                captured = time.perf_counter()
                 self._store(writer, round_state, capture)
+                self._record_timing(writer, started, captured)
         self._finish_shard()
         self._update_coverage(current=None)
         self.board.event("round", f"round {round_state.meta.round} complete")
@@ -320,6 +337,7 @@ class CollectorDaemon:
             ).SerializeToString(),
         }
         writer.write_sample(record, payloads)  # acknowledged from here on
+        self._consecutive_skips = 0
         round_state.done.add(point.index)
         self._index.sample_ids.add(record.sample_id)
         self._ack_times.append(time.monotonic())
@@ -331,6 +349,21 @@ class CollectorDaemon:
             acknowledged=self._index.acknowledged,
         )
         self._publish_progress(latest_sample_id=record.sample_id)
+
+    def _record_timing(self, writer: ShardWriter, started: float, captured: float) -> None:
+        now_ns = self.rig.arm.now_ns()
+        robot_s = 0.0
+        if self._last_sample_clock_ns is not None:
+            robot_s = (now_ns - self._last_sample_clock_ns) / 1e9
+        self._last_sample_clock_ns = now_ns
+        self.timings.append(
+            SampleTiming(
+                store_s=time.perf_counter() - captured,
+                fsync_s=writer.last_fsync_s,
+                capture_wall_s=captured - started,
+                robot_s=robot_s,
+            )
+        )
 
     def _skip(self, point: GridPoint, reason: str) -> None:
         assert self._round is not None
@@ -346,6 +379,15 @@ class CollectorDaemon:
         self._round.skipped.add(point.index)
         self.board.event("skip", f"point {point.index} skipped: {reason}", grid_index=point.index)
         self._publish_progress()
+        self._consecutive_skips += 1
+        if self._consecutive_skips >= self.config.max_consecutive_skips:
+            self._consecutive_skips = 0
+            self._fault(
+                REPEATED_SKIPS,
+                RuntimeError(
+                    f"{self.config.max_consecutive_skips} points in a row skipped; last: {reason}"
+                ),
+            )
 
     def _finish_shard(self) -> None:
         writer, self._writer = self._writer, None

@@ -32,6 +32,16 @@ DISK_LOW = FaultAdvice(
     ),
 )
 
+REPEATED_SKIPS = FaultAdvice(
+    "repeated_skips",
+    "Point after point fails its checks",
+    (
+        "Several grid points in a row gave no valid pair (see the event log for why).",
+        "Check the stamp force reading, the table height and the camera-to-tactile calibration.",
+        "Confirm to go on with the next points.",
+    ),
+)
+
 _ADVICE: tuple[tuple[type[HardwareError], FaultAdvice], ...] = (
     (
         ProtectiveStopError,

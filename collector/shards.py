@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 from typing import IO
 
@@ -82,6 +83,7 @@ class ShardWriter:
         self._writer: Writer | None = None
         self._channels: dict[str, int] = {}
         self.bytes_written = 0
+        self.last_fsync_s = 0.0
         self.round_index: int | None = None
         self.sample_ids: list[str] = []
         self.grid_indices: list[int] = []
@@ -205,7 +207,9 @@ class ShardWriter:
     def _commit(self, new_file: bool = False) -> None:
         writer, stream = self._require_open()
         writer.flush()  # type: ignore[no-untyped-call]  # closes the chunk and hands the bytes to the OS
+        started = time.perf_counter()
         os.fsync(stream.fileno())
+        self.last_fsync_s = time.perf_counter() - started
         if new_file:
             fsync_dir(self.path.parent)
         self.bytes_written = stream.tell()

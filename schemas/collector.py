@@ -62,6 +62,9 @@ class CollectorConfig(BaseModel):
         gt=0,
         description="camera centre to tactile centre, checked where ground truth exists",
     )
+    max_consecutive_skips: int = Field(
+        5, ge=1, description="fault when this many points in a row are skipped (a rig problem)"
+    )
     background_frames: int = Field(8, ge=1, description="no-contact frames averaged per round")
     stop_timeout_s: float = Field(20.0, gt=0, description="bound on finishing after SIGTERM")
     grid: GridConfig = Field(default_factory=GridConfig)

@@ -48,7 +48,10 @@ class NuisanceConfig(BaseModel):
     tactile_noise_sigma: float = Field(7.0, ge=0, description="per channel, 0-255")
     tactile_drift_levels: float = Field(4.0, ge=0, description="background drift per round")
     mount_error_m: float = Field(
-        0.0005, ge=0, description="true minus calibrated camera-to-tactile offset, magnitude"
+        0.0005,
+        ge=0,
+        description="bound on true minus calibrated camera-to-tactile offset; the sim draws the "
+        "size per scene in [50 %, 100 %] of it",
     )
 
 

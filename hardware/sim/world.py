@@ -96,9 +96,15 @@ class SimWorld:
     # --- construction ---------------------------------------------------------------------
 
     def _true_mount(self, calibrated: MountOffset, scene_seed: int) -> MountOffset:
-        """Calibrated mount plus an error of fixed magnitude, direction fixed by the scene seed."""
-        e = self.sim.nuisance.mount_error_m
-        angle = float(np.random.default_rng([0x3A, scene_seed]).uniform(0, 2 * math.pi))
+        """Calibrated mount plus an error whose size and direction come from the scene seed.
+
+        ``mount_error_m`` bounds the error (a good calibration is within about half a millimetre);
+        its size is drawn in [50 %, 100 %] of that bound, so a rig's error is not exactly the
+        collector's alignment tolerance.
+        """
+        rng = np.random.default_rng([0x3A, scene_seed])
+        angle = float(rng.uniform(0, 2 * math.pi))
+        e = self.sim.nuisance.mount_error_m * float(rng.uniform(0.5, 1.0))
         return MountOffset(
             dx=calibrated.dx + e * math.cos(angle),
             dy=calibrated.dy + e * math.sin(angle),

@@ -49,10 +49,11 @@ def test_factories_share_one_world_and_ground_truth(sim_rig: Rig) -> None:
         h.kind != "knot" for h in gt.features_under(Pose(x=0.02, y=0.02, z=0.0), 0.012, 0.016)
     )
     assert gt.surface_height(knot.x, knot.y) > 0.003  # 3 mm knot on thread on cloth
-    # the true camera pose carries the mount error of 0.5 mm against the calibrated one
+    # the true camera pose carries a mount error of 0.25-0.5 mm against the calibrated one
     arm_pose = sim_rig.arm.pose()
     calibrated = w.rig.mount.camera_pose_for_tactile(arm_pose)
-    assert math.isclose(gt.true_camera_pose().distance_xy(calibrated), 0.0005, rel_tol=1e-6)
+    error = gt.true_camera_pose().distance_xy(calibrated)
+    assert 0.00025 - 1e-9 <= error <= 0.0005 + 1e-9
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
