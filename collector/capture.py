@@ -3,8 +3,8 @@
 Camera over the jittered point -> grayscale frame -> move by the calibrated mount offset so the
 tactile sensor is over the same spot -> guarded descent to the stamp force -> settle -> tactile
 frame -> retract. Unguarded moves never go below the safe height (tallest feature plus hover), so
-an unexpected object can only meet a guarded descent. The descent is two-phase: fast until first
-touch, slow until the stamp force, so the stop lands within tolerance without a slow approach.
+an unexpected object can only meet a guarded descent; the drivers slow the descent themselves once
+the pad touches, so the stop lands within tolerance without a slow approach all the way.
 
 Every sample is validated before it may be stored: force in range, frames exposed after the motion
 ended, and (where the rig has ground truth) the tactile centre within tolerance of the camera
@@ -26,9 +26,6 @@ from schemas.errors import SsvtpError
 from schemas.geometry import Pose
 from schemas.shards import QualityFlags
 
-# Phase-one descent: fast until this force says the pad touches.
-TOUCH_FORCE_N = 1.0
-TOUCH_SPEED_FACTOR = 2.5  # x the configured descent speed
 # Let the arm's vibration die out before the camera exposes (UR5 settles in well under 0.1 s
 # after a short linear move at these speeds).
 CAMERA_SETTLE_S = 0.05
@@ -90,14 +87,12 @@ class CaptureRoutine:
         tactile_target = Pose(x=point.x, y=point.y, z=self.safe_z, yaw=point.yaw)
         arm.move_to(tactile_target, motion.travel_speed, motion.travel_accel)
         try:
-            arm.descend_until_force(
-                TOUCH_FORCE_N,
-                min(motion.descent_speed * TOUCH_SPEED_FACTOR, 0.1),
+            # down to the workspace floor at most; the driver slows itself once in contact
+            contact = arm.descend_until_force(
+                stamp.force_n,
+                motion.descent_speed,
                 motion.descent_accel,
                 max_travel=self.safe_z - rig.config.workspace.z_min,
-            )
-            contact = arm.descend_until_force(
-                stamp.force_n, motion.descent_speed / 4, motion.descent_accel, stamp.max_depth
             )
             arm.wait(stamp.settle_s)
             pressed_since = arm.now_ns()

@@ -123,7 +123,13 @@ class Arm(Device):
     def descend_until_force(
         self, force_n: float, speed: float, accel: float, max_travel: float
     ) -> ContactReading:
-        """Move straight down until the normal force reaches ``force_n``, then stop there."""
+        """Move straight down until the normal force reaches ``force_n``, then stop there.
+
+        The descent slows itself once in contact so the stop lands within the stamp tolerance.
+        At most ``max_travel`` metres; a travel that could pass below the workspace floor is
+        refused with :class:`~hardware.errors.WorkspaceLimitError` before anything moves, and
+        no force within the travel raises :class:`~hardware.errors.ContactNotFoundError`.
+        """
 
     @abstractmethod
     def now_ns(self) -> int:

@@ -77,12 +77,6 @@ class StampConfig(BaseModel):
     hover_height: float = Field(
         0.003, gt=0, description="metres above the surface's top where descent starts"
     )
-    max_depth: float = Field(
-        0.012,
-        gt=0,
-        description="give up if the stamp force is not reached this far below first touch "
-        "(soft foam compresses about 7 mm under 20 N)",
-    )
     settle_s: float = Field(0.3, ge=0, description="wait after reaching force before reading")
     camera_height: float = Field(0.02, gt=0, description="tactile-tip height while imaging")
 

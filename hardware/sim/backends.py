@@ -156,9 +156,11 @@ class SimArm(Arm):
         start = self.world.tcp
         bottom = start.with_z(start.z - max_travel)
         ws = self.world.rig.workspace
-        if bottom.z < ws.z_min and not ws.contains(start.x, start.y, ws.z_min):
-            raise WorkspaceLimitError("descent start is outside the workspace")
-        self._check_limits(start.with_z(max(bottom.z, ws.z_min)), speed, accel)
+        if bottom.z < ws.z_min - 1e-9:  # as the UR5 driver: refuse, never clamp silently
+            raise WorkspaceLimitError(
+                f"guarded descent could reach z={bottom.z:.4f}, below z_min={ws.z_min}"
+            )
+        self._check_limits(bottom.with_z(max(bottom.z, ws.z_min)), speed, accel)
         if force_n >= SAFETY_MAX_FORCE_N:
             raise WorkspaceLimitError(f"target force {force_n} N >= safety limit")
         if self.world.fault_fires("protective_stop"):

@@ -53,7 +53,7 @@ def _bisect(patch, force: float) -> float:  # type: ignore[no-untyped-def]
             lo = mid
         else:
             hi = mid
-    return 0.5 * (lo + hi)
+    return float(0.5 * (lo + hi))
 
 
 def run(n_pairs: int, naive: bool) -> dict[str, float]:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -17,6 +18,7 @@ from collector.board import Command, StatusBoard
 from collector.daemon import CollectorDaemon, DiskUsage, initial_status
 from collector.progress import load_index
 from hardware.registry import Rig, make_rig
+from hardware.sim.world import SimWorld
 from schemas.collector import (
     CollectorConfig,
     CollectorState,
@@ -39,6 +41,12 @@ from schemas.shards import (
 from schemas.wire import decode_raw_image
 
 REGION = (0.0, 0.13, 0.0, 0.13)  # 16 grid points per round
+
+
+def sim_world(rig: Rig) -> SimWorld:
+    world = rig.capabilities.extras["sim_world"]
+    assert isinstance(world, SimWorld)
+    return world
 
 
 def collector_config(tmp_path: Path, **changes: object) -> CollectorConfig:
@@ -120,12 +128,10 @@ def read_samples(shard_dir: Path) -> list[tuple[SampleRecord, np.ndarray, np.nda
                 by_seq.setdefault(message.sequence, {})[channel.topic] = message.data
         for parts in by_seq.values():
             record = SampleRecord.model_validate_json(parts[TOPIC_SAMPLE])  # type: ignore[arg-type]
-            from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
-
             images = []
             for topic in (TOPIC_CAMERA_IMAGE, TOPIC_TACTILE_IMAGE):
                 message = RawImage()
-                message.ParseFromString(parts[topic])  # type: ignore[arg-type]
+                message.ParseFromString(parts[topic])
                 images.append(decode_raw_image(message))
             out.append((record, images[0], images[1]))
     return out
@@ -168,7 +174,7 @@ def test_collects_rounds_with_auto_reset_into_readable_shards(
     assert metadata[METADATA_ROUND]["grid_points"] == 16
 
     # forces match the sim's contact model at the recorded poses (the sim is deterministic)
-    world = running.rig.capabilities.extras["sim_world"]
+    world = sim_world(running.rig)
     record = next(r for r, _, _ in samples if r.round == 2)
     world.new_round(load_index(shard_dir).rounds[2].meta.seed)
     assert world.contact_force(record.tactile_pose) == pytest.approx(
@@ -181,9 +187,8 @@ def test_operator_reset_prompts_and_descriptions(
 ) -> None:
     config = collector_config(tmp_path, target_pairs=20, auto_reset=False)
     running = start_daemon(config)
-    prompt_of = lambda: running.board.snapshot().prompt  # noqa: E731
     running.wait(lambda: running.board.snapshot().state == CollectorState.AWAITING_RESET)
-    prompt = prompt_of()
+    prompt = running.board.snapshot().prompt
     assert prompt is not None and prompt.kind == PromptKind.RESET_SURFACE
     assert prompt.needs_description
     # a confirmation without a description is not enough
@@ -215,7 +220,7 @@ def test_injected_fault_prompts_stores_nothing_and_resumes(
     config = collector_config(tmp_path, target_pairs=8)
     running = start_daemon(config)
     running.wait(lambda: running.board.snapshot().acknowledged >= 2)
-    world = running.rig.capabilities.extras["sim_world"]
+    world = sim_world(running.rig)
     world.inject_fault(fault)
     running.wait(lambda: running.board.snapshot().state == CollectorState.FAULTED)
     status = running.board.snapshot()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -57,7 +58,9 @@ def round_meta(index: int = 0) -> RoundMetadata:
     )
 
 
-def make_sample(seq: int, grid_index: int, rng: np.random.Generator) -> tuple[SampleRecord, dict]:
+def make_sample(
+    seq: int, grid_index: int, rng: np.random.Generator
+) -> tuple[SampleRecord, dict[str, Any]]:
     camera = rng.integers(0, 255, (256, 256), dtype=np.uint8)
     tactile = rng.integers(0, 255, (320, 240, 3), dtype=np.uint8)
     pose = Pose(x=0.1 + grid_index * 0.02, y=0.2, z=0.01, yaw=0.3)
@@ -92,7 +95,9 @@ def make_sample(seq: int, grid_index: int, rng: np.random.Generator) -> tuple[Sa
     return record, {"payloads": payloads, "camera": camera, "tactile": tactile}
 
 
-def write_shard(path: Path, n: int, finish: bool = True) -> tuple[ShardWriter, list[int], list]:
+def write_shard(
+    path: Path, n: int, finish: bool = True
+) -> tuple[ShardWriter, list[int], list[Any]]:
     rng = np.random.default_rng(0)
     writer = ShardWriter(path)
     writer.start(RIG, round_meta())
@@ -125,6 +130,7 @@ def test_finished_shard_reads_with_official_reader(tmp_path: Path) -> None:
         assert schemas["ssvtp.SampleRecord"] == "jsonschema"
         channels = {c.topic: c.message_encoding for c in summary.channels.values()}
         assert channels[TOPIC_SAMPLE] == "json" and channels[TOPIC_CAMERA_IMAGE] == "protobuf"
+        assert summary.statistics is not None
         counts = {
             summary.channels[k].topic: v
             for k, v in summary.statistics.channel_message_counts.items()

@@ -130,7 +130,7 @@ def check_guarded_descent(t: ArmUnderTest) -> ContactReading:
     t.arm.move_to(hover.with_z(top + stamp.camera_height), m.travel_speed, m.travel_accel)
     t.arm.move_to(hover, m.approach_speed, m.travel_accel)
     reading = t.arm.descend_until_force(
-        stamp.force_n, m.descent_speed, m.descent_accel, stamp.max_depth
+        stamp.force_n, m.descent_speed, m.descent_accel, hover.z - t.rig.workspace.z_min
     )
     assert isinstance(reading, ContactReading)
     assert abs(reading.force_n - stamp.force_n) <= stamp.force_tolerance_n, reading

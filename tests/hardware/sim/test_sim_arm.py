@@ -7,7 +7,6 @@ import math
 
 import numpy as np
 import pytest
-from conftest import rig_config, world_for
 
 from hardware.errors import (
     ContactNotFoundError,
@@ -23,6 +22,7 @@ from hardware.sim.timing import move_duration, trapezoid_duration
 from hardware.sim.world import SimWorld
 from schemas.geometry import Pose
 from schemas.sim import FaultConfig
+from tests.hardware.sim.conftest import rig_config, world_for
 
 
 def _world(rig: Rig) -> SimWorld:

@@ -7,10 +7,10 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import REAL_DIGIT_DIR
 
 from hardware.sim.preview import write_contact_sheet
 from hardware.sim.realism import realism_report
+from tests.hardware.sim.conftest import REAL_DIGIT_DIR
 
 
 @pytest.mark.skipif(not REAL_DIGIT_DIR.is_dir(), reason="real DIGIT frames not available")

@@ -8,7 +8,6 @@ import math
 import cv2
 import numpy as np
 import pytest
-from conftest import world_for
 
 from hardware.sim.camera import render_camera
 from hardware.sim.scenes import build_surface, single_object_surface
@@ -17,6 +16,7 @@ from hardware.sim.world import SimWorld
 from schemas.geometry import Pose
 from schemas.rig import RigConfig
 from schemas.sim import NuisanceConfig, SceneConfig
+from tests.hardware.sim.conftest import world_for
 
 QUIET = NuisanceConfig(camera_noise_sigma=0.0, tactile_noise_sigma=0.0)
 
