@@ -45,7 +45,7 @@ from hardware.errors import (
 )
 from hardware.registry import RigContext
 from hardware.sim.camera import CAMERA_MM_PER_PX
-from hardware.sim.tactile import TACTILE_MM_PER_PX
+from hardware.sim.tactile import TACTILE_MM_PER_PX, ContactPatch
 from hardware.sim.timing import UR5_MAX_TOOL_ACCEL, UR5_MAX_TOOL_SPEED, move_duration, pace
 from hardware.sim.world import SAFETY_MAX_FORCE_N, SimWorld
 from schemas.geometry import Pose
@@ -170,10 +170,16 @@ class SimArm(Arm):
         z_floor = max(bottom.z, ws.z_min)
         z, v, t = start.z, 0.0, 0.0
         f = 0.0
+        touch_z = -math.inf  # the highest point under the pad, once it is near
+        # The servo loop runs on a 2x2-subsampled patch (4x fewer sums per control period);
+        # the stop is then refined on the full patch, so the reading is the full model's.
+        coarse: ContactPatch | None = None
         while True:
-            if self.world.might_touch(z):
-                patch = self.world.contact_patch(start.x, start.y, start.yaw)
-                f, k = patch._force_slope(z)
+            if coarse is None and self.world.might_touch(z):
+                coarse = self.world.contact_patch(start.x, start.y, start.yaw).subsampled(2)
+                touch_z = coarse.top
+            if coarse is not None and z < touch_z:  # skip the sums while nothing can press
+                f, k = coarse.force_slope(z)
             else:
                 f, k = 0.0, 0.0
             if f >= force_n - FORCE_STOP_MARGIN_N:
@@ -193,6 +199,7 @@ class SimArm(Arm):
             t += CONTROL_PERIOD_S
             if t > 60.0:  # pragma: no cover - cannot happen with positive steps
                 break
+        z, f = self._refine_stop(start, z, z_floor, force_n - FORCE_STOP_MARGIN_N / 2)
         self.world.tcp = start.with_z(z)
         self._elapse(t + CONTROL_PERIOD_S)
         if f > SAFETY_MAX_FORCE_N:  # pragma: no cover - force_n < limit and servo steps
@@ -200,6 +207,19 @@ class SimArm(Arm):
             raise ProtectiveStopError(f"force {f:.1f} N exceeded the safety limit")
         measured = max(0.0, f + float(self._noise.normal(0.0, FORCE_NOISE_N)))
         return ContactReading(pose=self.world.tcp, force_n=measured, timestamp_ns=self.now_ns())
+
+    def _refine_stop(
+        self, start: Pose, z: float, z_floor: float, target_n: float
+    ) -> tuple[float, float]:
+        """Newton steps on the full patch from where the coarse servo stopped."""
+        patch = self.world.contact_patch(start.x, start.y, start.yaw)
+        f, k = patch.force_slope(z)
+        for _ in range(4):
+            if abs(f - target_n) <= FORCE_STOP_MARGIN_N / 2 or k <= 0:
+                break
+            z = max(z + (f - target_n) / k, z_floor)  # force grows as z falls
+            f, k = patch.force_slope(z)
+        return z, f
 
 
 def _lerp(a: Pose, b: Pose, t: float) -> Pose:

@@ -105,6 +105,7 @@ class ContactPatch:
     height: F32  # (rows, cols) metres
     k_s: F32  # series stiffness gel + layer, N/m^3
     pen_bottom: F32  # penetration at which the layer bottoms out, metres
+    pixel_area_m2: float = PIXEL_AREA_M2  # area each sample stands for (larger when subsampled)
 
     @staticmethod
     def from_arrays(height: F32, stiffness: F32, rigid: F32) -> ContactPatch:
@@ -116,6 +117,15 @@ class ContactPatch:
         # the layer's compression is k_s * pen / k_layer; it reaches the clearance at pen_bottom
         pen_bottom = (clearance * k_layer / k_s).astype(np.float32)
         return ContactPatch(height=height, k_s=k_s, pen_bottom=pen_bottom)
+
+    def subsampled(self, step: int) -> ContactPatch:
+        """Every ``step``-th pixel each way, areas scaled so forces stay in newtons."""
+        return ContactPatch(
+            self.height[::step, ::step],
+            self.k_s[::step, ::step],
+            self.pen_bottom[::step, ::step],
+            pixel_area_m2=self.pixel_area_m2 * step * step,
+        )
 
     @property
     def top(self) -> float:
@@ -129,17 +139,18 @@ class ContactPatch:
 
     def force_at(self, z: float) -> float:
         """Total normal force (N) with the pad plane at height ``z``."""
-        return float(self.pressure(z).sum(dtype=np.float64)) * PIXEL_AREA_M2
+        return float(self.pressure(z).sum(dtype=np.float64)) * self.pixel_area_m2
 
-    def _force_slope(self, z: float) -> tuple[float, float]:
+    def force_slope(self, z: float) -> tuple[float, float]:
+        """Force (N) and its stiffness -dF/dz (N/m) at pad height ``z``."""
         pen = np.maximum(self.height - np.float32(z), np.float32(0.0))
         extra = pen - self.pen_bottom
         bottomed = extra > 0
         p = self.k_s * pen + np.where(bottomed, (np.float32(K_GEL) - self.k_s) * extra, 0)
         k = np.where(bottomed, np.float32(K_GEL), np.where(pen > 0, self.k_s, 0))
         return (
-            float(p.sum(dtype=np.float64)) * PIXEL_AREA_M2,
-            float(k.sum(dtype=np.float64)) * PIXEL_AREA_M2,
+            float(p.sum(dtype=np.float64)) * self.pixel_area_m2,
+            float(k.sum(dtype=np.float64)) * self.pixel_area_m2,
         )
 
     def solve_height(self, force_n: float, tol_n: float = 0.02, max_depth: float = 0.02) -> float:
@@ -157,7 +168,7 @@ class ContactPatch:
                 b = mid
         z = 0.5 * (a + b)
         for _ in range(40):
-            f, slope = self._force_slope(z)
+            f, slope = self.force_slope(z)
             err = f - force_n
             if abs(err) <= tol_n:
                 return z
