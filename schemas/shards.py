@@ -83,6 +83,18 @@ class SampleRecord(BaseModel):
     camera_serial: str
     tactile_serial: str
     quality: QualityFlags
+    # Added for imported data (the public SSVTP/TVL release); the defaults describe collected
+    # samples, so shards written before these fields existed read unchanged.
+    source: Literal["collected", "imported"] = Field(
+        "collected", description="'imported': converted from another dataset (see origin)"
+    )
+    poses_known: bool = Field(
+        True,
+        description="False for imported samples: their pose, jitter, force and timestamp "
+        "fields are zero placeholders, not measurements",
+    )
+    caption: str = Field("", description="free-text caption (the public layout's column)")
+    origin: str | None = Field(None, description="where an imported sample came from")
 
 
 class SkipRecord(BaseModel):
