@@ -1,0 +1,337 @@
+"""The paper's augmentations (appendix), batched with per-sample parameters, on CPU or GPU.
+
+What a pair becomes (both 128 x 128, 0.125 mm/px, a 16 mm x 16 mm view):
+
+- Vision: the camera image (256 x 256 mono8, 32 mm: twice the tactile long side) is rotated about
+  its centre, shifted and flipped, and the central 16 mm square is cut out. The crop's corners
+  lie 11.3 mm (+ 0.45 mm of shift) from the centre, inside the 16 mm half-width, so no border
+  ever shows, at any angle. Grayscale, replicated to 3 channels, no mean/std normalisation
+  (the original code's choices).
+- Tactile: the 16 mm x 12 mm DIGIT image (320 x 240 rgb8) is padded with black to the same 16 mm
+  square (the original code padded to square too), rotated, shifted, flipped and resized: the
+  padding is the only border, and it is the sensor's own edge.
+
+A square crop is the choice: it is what the encoders take, and both modalities then cover the
+same physical square at the same scale, so a rotation of one is a rotation of the other.
+
+Geometry is one ``grid_sample`` per image that does rotate + shift + flip + crop/pad + resize at
+once; the tactile image is first antialias-downscaled to the output scale so the bilinear sample
+never aliases. Colour jitter follows ``torchvision.transforms.v2.ColorJitter``: brightness,
+contrast, saturation and hue with the appendix's ranges, in a random order per sample, after the
+geometry (on 128 x 128 instead of the full frame: the same operations, a sixth of the pixels).
+``torchvision``'s v2 transforms draw one parameter set per call, i.e. per batch; the paper's
+augmentations are per sample, so the operations are re-implemented batched, and
+tests/dataset/test_augment.py checks each against ``torchvision.transforms.v2.functional``.
+
+Parameters are drawn per sample from ``numpy.random.default_rng([seed, epoch, index])``, in the
+DataLoader worker; the images are augmented there (CPU) or, batched, on the GPU with
+:func:`apply_batch`: the same parameters give the same pairs on either path.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812  (torch's conventional alias)
+
+Params = dict[str, torch.Tensor]
+
+
+@dataclass(frozen=True)
+class Jitter:
+    """``ColorJitter`` ranges: factors drawn uniformly from each (hue: a shift in turns)."""
+
+    brightness: tuple[float, float]
+    contrast: tuple[float, float]
+    saturation: tuple[float, float]
+    hue: tuple[float, float]
+
+
+# The paper's appendix: ColorJitter(brightness=(0.9, 1.1), contrast=(0.9, 1.1), saturation=0.2,
+# hue=0.05) for tactile; brightness=(0.8, 1.1), contrast=(0.7, 1.3), saturation=0.2 for vision
+# (saturation does nothing to a grayscale image, and hue is not jittered).
+TACTILE_JITTER = Jitter((0.9, 1.1), (0.9, 1.1), (0.8, 1.2), (-0.05, 0.05))
+VISION_JITTER = Jitter((0.8, 1.1), (0.7, 1.3), (0.8, 1.2), (0.0, 0.0))
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    size: int = 128  # output side, pixels
+    field_mm: float = 16.0  # output side, millimetres (the tactile long side)
+    rotation_deg: float = 360.0  # angles drawn uniformly from [0, rotation_deg)
+    translate: float = 0.02  # shift up to this fraction of the output side, per axis
+    hflip_p: float = 0.5
+    vision_jitter: Jitter = field(default=VISION_JITTER)
+    tactile_jitter: Jitter = field(default=TACTILE_JITTER)
+    rotation_bins: int = 18  # N_b of the rotation network
+    vision_channels: int = 3  # grayscale replicated, as the ImageNet backbones expect
+    geometry: bool = True  # False: no rotation, shift or flip (evaluation)
+    color: bool = True  # False: no colour jitter (evaluation)
+
+    @property
+    def bin_deg(self) -> float:
+        return 360.0 / self.rotation_bins
+
+
+def rotation_label(relative_deg: float | np.ndarray, bins: int) -> np.ndarray:
+    """The bin of a relative rotation; bin k is centred on k * 360/bins (bin 0: no rotation)."""
+    width = 360.0 / bins
+    return np.floor(np.asarray(relative_deg) / width + 0.5).astype(np.int64) % bins
+
+
+def _jitter_factors(rng: np.random.Generator, jitter: Jitter) -> np.ndarray:
+    return np.array(
+        [
+            rng.uniform(*jitter.brightness),
+            rng.uniform(*jitter.contrast),
+            rng.uniform(*jitter.saturation),
+            rng.uniform(*jitter.hue) if jitter.hue != (0.0, 0.0) else 0.0,
+        ],
+        dtype=np.float32,
+    )
+
+
+def draw_params(
+    rng: np.random.Generator,
+    config: AugmentConfig,
+    camera_mm_per_px: float,
+    tactile_mm_per_px: float,
+    rotation_pair: bool = False,
+) -> Params:
+    """One sample's parameters.
+
+    Contrastive pairs: rotation, shift and flip independent per modality (appendix). Rotation
+    pairs: one rotation and flip for both, then a relative rotation of the tactile image only,
+    whose bin is the label.
+    """
+    shift = config.translate * config.field_mm
+    geometry = config.geometry
+    v_angle = rng.uniform(0.0, config.rotation_deg) if geometry else 0.0
+    v_flip = bool(rng.random() < config.hflip_p) if geometry else False
+    relative = 0.0
+    if rotation_pair:
+        t_flip = v_flip
+        relative = rng.uniform(0.0, 360.0)
+        t_angle = v_angle + relative
+    else:
+        t_angle = rng.uniform(0.0, config.rotation_deg) if geometry else 0.0
+        t_flip = bool(rng.random() < config.hflip_p) if geometry else False
+    v_shift = rng.uniform(-shift, shift, 2) if geometry else np.zeros(2)
+    t_shift = rng.uniform(-shift, shift, 2) if geometry else np.zeros(2)
+    ones = np.array([1.0, 1.0, 1.0, 0.0], np.float32)
+    v_color = _jitter_factors(rng, config.vision_jitter) if config.color else ones
+    t_color = _jitter_factors(rng, config.tactile_jitter) if config.color else ones
+    return {
+        "v_angle": torch.tensor(v_angle, dtype=torch.float32),
+        "t_angle": torch.tensor(t_angle % 360.0, dtype=torch.float32),
+        "v_shift": torch.from_numpy(v_shift.astype(np.float32)),
+        "t_shift": torch.from_numpy(t_shift.astype(np.float32)),
+        "v_flip": torch.tensor(v_flip),
+        "t_flip": torch.tensor(t_flip),
+        "v_color": torch.from_numpy(v_color),
+        "t_color": torch.from_numpy(t_color),
+        "v_order": torch.from_numpy(rng.permutation(4)),
+        "t_order": torch.from_numpy(rng.permutation(4)),
+        "relative_deg": torch.tensor(relative, dtype=torch.float32),
+        "label": torch.tensor(
+            int(rotation_label(relative, config.rotation_bins)) if rotation_pair else -1
+        ),
+        "camera_mm_per_px": torch.tensor(camera_mm_per_px, dtype=torch.float32),
+        "tactile_mm_per_px": torch.tensor(tactile_mm_per_px, dtype=torch.float32),
+    }
+
+
+# --- geometry ---------------------------------------------------------------------------------
+
+
+def _theta(
+    angle_deg: torch.Tensor,
+    shift_mm: torch.Tensor,
+    flip: torch.Tensor,
+    field_mm: float,
+    in_w_mm: torch.Tensor,
+    in_h_mm: torch.Tensor,
+) -> torch.Tensor:
+    """``affine_grid`` matrices (B, 2, 3): output coordinates -> input coordinates.
+
+    Forward (input -> output, millimetres about the image centre, y down): flip x, rotate by the
+    angle counter-clockwise as seen on screen (torchvision's convention), shift. The inverse
+    maps each output pixel back into the input.
+    """
+    a = torch.deg2rad(angle_deg)
+    c, s = torch.cos(a), torch.sin(a)
+    f = torch.where(flip, -1.0, 1.0).to(c.dtype)
+    half = field_mm / 2.0
+    # inverse rotation R^T of [[c, s], [-s, c]] is [[c, -s], [s, c]]; flip multiplies row 0
+    m00, m01 = f * c, -f * s
+    m10, m11 = s, c
+    sx, sy = 2.0 / in_w_mm, 2.0 / in_h_mm
+    tx, ty = shift_mm[:, 0], shift_mm[:, 1]
+    theta = torch.stack(
+        [
+            torch.stack([sx * m00 * half, sx * m01 * half, -sx * (m00 * tx + m01 * ty)], -1),
+            torch.stack([sy * m10 * half, sy * m11 * half, -sy * (m10 * tx + m11 * ty)], -1),
+        ],
+        1,
+    )
+    return theta
+
+
+def _warp(
+    image: torch.Tensor,
+    mm_per_px: torch.Tensor,
+    angle: torch.Tensor,
+    shift: torch.Tensor,
+    flip: torch.Tensor,
+    config: AugmentConfig,
+) -> torch.Tensor:
+    """(B, C, H, W) float -> (B, C, size, size), sampled from the rotated, shifted view."""
+    out_mm_per_px = config.field_mm / config.size
+    height, width = image.shape[-2:]
+    ratio = out_mm_per_px / float(mm_per_px[0])
+    if ratio > 1.25:  # downscale first so the bilinear sample does not alias
+        image = F.interpolate(
+            image,
+            size=(round(height / ratio), round(width / ratio)),
+            mode="bilinear",
+            antialias=True,
+            align_corners=False,
+        )
+    theta = _theta(
+        angle, shift, flip, config.field_mm, width * mm_per_px, height * mm_per_px
+    ).to(image.dtype)
+    grid = F.affine_grid(theta, [image.shape[0], 1, config.size, config.size], align_corners=False)
+    return F.grid_sample(image, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+
+# --- colour -----------------------------------------------------------------------------------
+
+_GRAY = (0.2989, 0.587, 0.114)  # torchvision's rgb_to_grayscale weights
+
+
+def _gray(x: torch.Tensor) -> torch.Tensor:
+    if x.shape[1] == 1:
+        return x
+    r, g, b = x.unbind(1)
+    return (_GRAY[0] * r + _GRAY[1] * g + _GRAY[2] * b).unsqueeze(1)
+
+
+def _per(x: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
+    return factor.to(x.dtype).view(-1, 1, 1, 1)
+
+
+def adjust_brightness(x: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
+    return (x * _per(x, factor)).clamp_(0.0, 1.0)
+
+
+def adjust_contrast(x: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
+    mean = _gray(x).mean(dim=(1, 2, 3), keepdim=True)
+    k = _per(x, factor)
+    return (k * x + (1.0 - k) * mean).clamp_(0.0, 1.0)
+
+
+def adjust_saturation(x: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
+    if x.shape[1] == 1:
+        return x
+    k = _per(x, factor)
+    return (k * x + (1.0 - k) * _gray(x)).clamp_(0.0, 1.0)
+
+
+def adjust_hue(x: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    """Rotate the hue by ``shift`` turns (HSV), as ``torchvision``'s adjust_hue does."""
+    if x.shape[1] == 1:
+        return x
+    r, g, b = x.unbind(1)
+    maxc, argmax = x.max(dim=1)
+    minc = x.min(dim=1).values
+    delta = maxc - minc
+    safe = torch.where(delta > 0, delta, torch.ones_like(delta))
+    hue = torch.where(
+        argmax == 0,
+        (g - b) / safe,
+        torch.where(argmax == 1, 2.0 + (b - r) / safe, 4.0 + (r - g) / safe),
+    )
+    hue = torch.where(delta > 0, hue / 6.0, torch.zeros_like(hue))
+    hue = torch.remainder(hue + shift.to(x.dtype).view(-1, 1, 1), 1.0)
+    sat = torch.where(maxc > 0, delta / torch.where(maxc > 0, maxc, torch.ones_like(maxc)), maxc)
+    # branch-free HSV -> RGB: channel n is v - v*s*clamp(min(k, 4 - k), 0, 1), k = (n + 6h) % 6
+    h6 = hue.unsqueeze(1) * 6.0
+    n = torch.tensor([5.0, 3.0, 1.0], dtype=x.dtype, device=x.device).view(1, 3, 1, 1)
+    k = torch.remainder(n + h6, 6.0)
+    ramp = torch.minimum(k, 4.0 - k).clamp_(0.0, 1.0)
+    v = maxc.unsqueeze(1)
+    return (v - v * sat.unsqueeze(1) * ramp).clamp_(0.0, 1.0)
+
+
+_COLOR_OPS = (adjust_brightness, adjust_contrast, adjust_saturation, adjust_hue)
+_IDENTITY = (1.0, 1.0, 1.0, 0.0)
+
+
+def jitter(x: torch.Tensor, factors: torch.Tensor, order: torch.Tensor) -> torch.Tensor:
+    """ColorJitter with per-sample factors (B, 4) and per-sample op order (B, 4)."""
+    for slot in range(4):
+        for op_index, op in enumerate(_COLOR_OPS):
+            mask = order[:, slot] == op_index
+            # skip ops that are the identity for every selected sample (e.g. hue on grayscale)
+            if x.shape[1] == 1 and op_index >= 2:
+                continue
+            chosen = factors[:, op_index]
+            if not bool(mask.any()) or bool((chosen[mask] == _IDENTITY[op_index]).all()):
+                continue
+            if bool(mask.all()):
+                x = op(x, chosen)
+            else:
+                x = x.clone()
+                x[mask] = op(x[mask], chosen[mask])
+    return x
+
+
+# --- the pair -----------------------------------------------------------------------------------
+
+
+def to_float_nchw(camera: torch.Tensor, tactile: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """uint8 (B, H, W) camera and (B, H, W, 3) tactile -> float (B, C, H, W) in [0, 1]."""
+    cam = camera.unsqueeze(1).to(torch.float32).div_(255.0)
+    tac = tactile.permute(0, 3, 1, 2).to(torch.float32).div_(255.0)
+    return cam, tac
+
+
+def apply_batch(
+    camera: torch.Tensor, tactile: torch.Tensor, params: Params, config: AugmentConfig
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Augment a batch: camera (B, H, W) uint8, tactile (B, H, W, 3) uint8, collated params.
+
+    Runs on whatever device the images are on; returns float32 vision (B, C, S, S) and
+    tactile (B, 3, S, S) in [0, 1].
+    """
+    device = camera.device
+    p = {k: v.to(device, non_blocking=True) for k, v in params.items()}
+    cam, tac = to_float_nchw(camera, tactile)
+    vision = _warp(cam, p["camera_mm_per_px"], p["v_angle"], p["v_shift"], p["v_flip"], config)
+    touch = _warp(tac, p["tactile_mm_per_px"], p["t_angle"], p["t_shift"], p["t_flip"], config)
+    if config.color:
+        vision = jitter(vision, p["v_color"], p["v_order"])
+        touch = jitter(touch, p["t_color"], p["t_order"])
+    if config.vision_channels == 3:
+        vision = vision.expand(-1, 3, -1, -1)
+    return vision, touch
+
+
+def stack_params(items: list[Params]) -> Params:
+    return {k: torch.stack([item[k] for item in items]) for k in items[0]}
+
+
+def angle_of_blob(image: torch.Tensor) -> float:
+    """Direction (degrees, counter-clockwise on screen) of an image's intensity centroid from its
+    centre: how tests and benchmarks read back a rotation."""
+    weights = image.float().mean(dim=0) if image.ndim == 3 else image.float()
+    h, w = weights.shape
+    ys = torch.arange(h, dtype=torch.float32) - (h - 1) / 2
+    xs = torch.arange(w, dtype=torch.float32) - (w - 1) / 2
+    total = weights.sum()
+    cx = float((weights.sum(0) * xs).sum() / total)
+    cy = float((weights.sum(1) * ys).sum() / total)
+    return math.degrees(math.atan2(-cy, cx)) % 360.0
