@@ -14,14 +14,20 @@ What a pair becomes (both 128 x 128, 0.125 mm/px, a 16 mm x 16 mm view):
 A square crop is the choice: it is what the encoders take, and both modalities then cover the
 same physical square at the same scale, so a rotation of one is a rotation of the other.
 
-Geometry is one ``grid_sample`` per image that does rotate + shift + flip + crop/pad + resize at
-once; the tactile image is first antialias-downscaled to the output scale so the bilinear sample
-never aliases. Colour jitter follows ``torchvision.transforms.v2.ColorJitter``: brightness,
+Both images are first downscaled to the output scale (0.125 mm/px) with area averaging, in the
+worker, so no later bilinear sample aliases (and a GPU gets a sixth of the tactile bytes). The
+geometry is then one affine warp per image that rotates, shifts, flips and crops (camera) or pads
+(tactile) at once. Colour jitter follows ``torchvision.transforms.v2.ColorJitter``: brightness,
 contrast, saturation and hue with the appendix's ranges, in a random order per sample, after the
-geometry (on 128 x 128 instead of the full frame: the same operations, a sixth of the pixels).
-``torchvision``'s v2 transforms draw one parameter set per call, i.e. per batch; the paper's
-augmentations are per sample, so the operations are re-implemented batched, and
-tests/dataset/test_augment.py checks each against ``torchvision.transforms.v2.functional``.
+geometry (on 128 x 128 instead of the full frame: the same operations on fewer pixels).
+
+Two implementations of the same operations: :func:`apply_numpy` (OpenCV, one sample, in the
+DataLoader workers: OpenCV's uint8 warp and HSV conversion are several times cheaper per core
+than torch's small-tensor ops) and :func:`apply_batch` (torch, batched with per-sample
+parameters, on the GPU). ``torchvision``'s v2 transforms draw one parameter set per call, i.e.
+per batch, while the paper's augmentations are per sample, so the operations are re-implemented;
+tests/dataset/test_augment.py checks the torch ones against ``torchvision.transforms.v2.functional``
+and the OpenCV path against the torch path.
 
 Parameters are drawn per sample from ``numpy.random.default_rng([seed, epoch, index])``, in the
 DataLoader worker; the images are augmented there (CPU) or, batched, on the GPU with
@@ -33,11 +39,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
+import numpy.typing as npt
 import torch
 import torch.nn.functional as F  # noqa: N812  (torch's conventional alias)
 
 Params = dict[str, torch.Tensor]
+U8 = npt.NDArray[np.uint8]
+F32 = npt.NDArray[np.float32]
 
 
 @dataclass(frozen=True)
@@ -144,6 +154,24 @@ def draw_params(
     }
 
 
+# --- prescale (in the worker, OpenCV) -------------------------------------------------------
+
+
+def prescale(image: U8, mm_per_px: float, config: AugmentConfig) -> tuple[U8, float]:
+    """Area-downscale to about the output scale; returns the image and its new mm/px.
+
+    Images already at (or finer than 1.25x) the output scale are returned as they are: the
+    camera at 0.125 mm/px needs nothing, the tactile image at 0.05 mm/px goes 320x240 -> 128x96.
+    """
+    ratio = (config.field_mm / config.size) / mm_per_px
+    if ratio <= 1.25:
+        return image, mm_per_px
+    height, width = image.shape[:2]
+    new_w, new_h = max(1, round(width / ratio)), max(1, round(height / ratio))
+    out = cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_AREA)
+    return np.asarray(out, dtype=np.uint8), mm_per_px * width / new_w
+
+
 # --- geometry ---------------------------------------------------------------------------------
 
 
@@ -188,7 +216,10 @@ def _warp(
     flip: torch.Tensor,
     config: AugmentConfig,
 ) -> torch.Tensor:
-    """(B, C, H, W) float -> (B, C, size, size), sampled from the rotated, shifted view."""
+    """(B, C, H, W) float -> (B, C, size, size), sampled from the rotated, shifted view.
+
+    The input should be prescaled (:func:`prescale`); an unscaled one is downscaled here with
+    antialiasing, which is close to, but not the same as, the workers' area averaging."""
     out_mm_per_px = config.field_mm / config.size
     height, width = image.shape[-2:]
     ratio = out_mm_per_px / float(mm_per_px[0])
@@ -200,9 +231,9 @@ def _warp(
             antialias=True,
             align_corners=False,
         )
-    theta = _theta(
-        angle, shift, flip, config.field_mm, width * mm_per_px, height * mm_per_px
-    ).to(image.dtype)
+    theta = _theta(angle, shift, flip, config.field_mm, width * mm_per_px, height * mm_per_px).to(
+        image.dtype
+    )
     grid = F.affine_grid(theta, [image.shape[0], 1, config.size, config.size], align_corners=False)
     return F.grid_sample(image, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
@@ -318,6 +349,105 @@ def apply_batch(
     if config.vision_channels == 3:
         vision = vision.expand(-1, 3, -1, -1)
     return vision, touch
+
+
+# --- the OpenCV path (one sample, CPU workers) ------------------------------------------------
+
+
+def _pixel_matrix(theta: npt.NDArray[np.float64], size: int, in_w: int, in_h: int) -> F32:
+    """A normalised-coordinate ``affine_grid`` matrix as an OpenCV pixel map (out -> in), with
+    ``align_corners=False`` pixel centres, so both paths sample the same points."""
+    to_norm = np.array(
+        [[2.0 / size, 0, 1.0 / size - 1], [0, 2.0 / size, 1.0 / size - 1], [0, 0, 1]]
+    )
+    to_px = np.array([[in_w / 2.0, 0, (in_w - 1) / 2.0], [0, in_h / 2.0, (in_h - 1) / 2.0]])
+    full = np.vstack([theta, [0.0, 0.0, 1.0]])
+    return np.asarray(to_px @ full @ to_norm, dtype=np.float32)
+
+
+def _warp_numpy(
+    image: U8, mm_per_px: float, angle: float, shift: F32, flip: bool, config: AugmentConfig
+) -> U8:
+    height, width = image.shape[:2]
+    theta = _theta(
+        torch.tensor([angle], dtype=torch.float64),
+        torch.from_numpy(np.asarray(shift, np.float64)).view(1, 2),
+        torch.tensor([flip]),
+        config.field_mm,
+        torch.tensor([width * mm_per_px], dtype=torch.float64),
+        torch.tensor([height * mm_per_px], dtype=torch.float64),
+    )[0].numpy()
+    matrix = _pixel_matrix(theta, config.size, width, height)
+    out = cv2.warpAffine(
+        image,
+        matrix,
+        (config.size, config.size),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0,
+    )
+    return np.asarray(out, dtype=np.uint8)
+
+
+_GRAY_W = np.array(_GRAY, dtype=np.float32)
+
+
+def _gray_np(x: F32) -> F32:
+    if x.ndim == 2:
+        return x
+    return np.asarray(x @ _GRAY_W, dtype=np.float32)
+
+
+def _jitter_numpy(x: F32, factors: npt.NDArray[np.float32], order: npt.NDArray[np.int64]) -> F32:
+    """Same operations as :func:`jitter`, on one HWC (or HW) float image in [0, 1]."""
+    for op_index in order:
+        k = float(factors[op_index])
+        if k == _IDENTITY[op_index] or (x.ndim == 2 and op_index >= 2):
+            continue
+        if op_index == 0:
+            x = x * np.float32(k)
+        elif op_index == 1:
+            x = np.float32(k) * x + np.float32((1.0 - k) * float(_gray_np(x).mean()))
+        elif op_index == 2:
+            x = np.float32(k) * x + np.float32(1.0 - k) * _gray_np(x)[..., None]
+        else:
+            hsv = cv2.cvtColor(x, cv2.COLOR_RGB2HSV)  # float32: hue in degrees
+            hsv[..., 0] = np.remainder(hsv[..., 0] + np.float32(k * 360.0), np.float32(360.0))
+            x = np.asarray(cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB), dtype=np.float32)
+        np.clip(x, 0.0, 1.0, out=x)
+    return x
+
+
+def apply_numpy(
+    camera: U8, tactile: U8, params: Params, config: AugmentConfig
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One prescaled pair -> float32 vision (C, S, S) and tactile (3, S, S) in [0, 1]."""
+    p = {k: v.numpy() for k, v in params.items()}
+    vision_u8 = _warp_numpy(
+        camera,
+        float(p["camera_mm_per_px"]),
+        float(p["v_angle"]),
+        p["v_shift"],
+        bool(p["v_flip"]),
+        config,
+    )
+    touch_u8 = _warp_numpy(
+        tactile,
+        float(p["tactile_mm_per_px"]),
+        float(p["t_angle"]),
+        p["t_shift"],
+        bool(p["t_flip"]),
+        config,
+    )
+    vision = vision_u8.astype(np.float32) * np.float32(1.0 / 255.0)
+    touch = touch_u8.astype(np.float32) * np.float32(1.0 / 255.0)
+    if config.color:
+        vision = _jitter_numpy(vision, p["v_color"], p["v_order"])
+        touch = _jitter_numpy(touch, p["t_color"], p["t_order"])
+    vision_t = torch.from_numpy(np.ascontiguousarray(vision)).unsqueeze(0)
+    if config.vision_channels == 3:
+        vision_t = vision_t.expand(3, -1, -1)
+    return vision_t, torch.from_numpy(np.ascontiguousarray(touch.transpose(2, 0, 1)))
 
 
 def stack_params(items: list[Params]) -> Params:

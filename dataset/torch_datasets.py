@@ -1,0 +1,115 @@
+"""Torch datasets over a shard reader: contrastive pairs and rotation pairs.
+
+Each item is augmented with parameters drawn from ``default_rng([seed, epoch, sample index])``:
+the same seed and epoch give the same pairs, whatever the worker count or batch order. The
+reader is pickled into each DataLoader worker without open files, so every worker opens its own.
+
+``augment="cpu"`` (default) augments each item in the worker (OpenCV). ``augment="device"``
+returns the prescaled uint8 images with the drawn parameters; :func:`augment_on_device` then
+augments the collated batch on the GPU (torch), with the same parameters and so the same pairs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from dataset.augment import AugmentConfig, Params, apply_batch, apply_numpy, draw_params, prescale
+from dataset.reader import ShardReader
+
+Item = dict[str, torch.Tensor]
+
+
+class _PairDataset(Dataset[Item]):
+    rotation_pair = False
+
+    def __init__(
+        self,
+        reader: ShardReader,
+        indices: Sequence[int] | None = None,
+        *,
+        config: AugmentConfig | None = None,
+        seed: int = 0,
+        augment: str = "cpu",
+    ) -> None:
+        if augment not in ("cpu", "device"):
+            raise ValueError(f"augment must be 'cpu' or 'device', got {augment!r}")
+        self.reader = reader
+        self.indices = list(range(len(reader))) if indices is None else list(indices)
+        self.config = config or AugmentConfig()
+        self.seed = seed
+        self.epoch = 0
+        self.augment = augment
+
+    def set_epoch(self, epoch: int) -> None:
+        """New augmentations each epoch (call it before iterating the DataLoader)."""
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def _raw(self, position: int) -> tuple[np.ndarray, np.ndarray, Params]:
+        index = self.indices[position]
+        camera, tactile, record = self.reader.images(index)
+        camera, camera_mm = prescale(camera, record.camera_mm_per_px, self.config)
+        tactile, tactile_mm = prescale(tactile, record.tactile_mm_per_px, self.config)
+        rng = np.random.default_rng([self.seed, self.epoch, index])
+        params = draw_params(
+            rng, self.config, camera_mm, tactile_mm, rotation_pair=self.rotation_pair
+        )
+        params["index"] = torch.tensor(index)
+        return camera, tactile, params
+
+    def __getitem__(self, position: int) -> Item:
+        camera, tactile, params = self._raw(position)
+        if self.augment == "device":
+            # copies: the chunk buffers are read-only and torch wants writable memory
+            return {
+                "camera": torch.from_numpy(camera.copy()),
+                "tactile_raw": torch.from_numpy(tactile.copy()),
+                **params,
+            }
+        vision, touch = apply_numpy(camera, tactile, params, self.config)
+        return self._item(vision, touch, params)
+
+    def _item(self, vision: torch.Tensor, tactile: torch.Tensor, params: Params) -> Item:
+        return {"vision": vision, "tactile": tactile, "index": params["index"]}
+
+
+class ContrastivePairs(_PairDataset):
+    """(vision, tactile) at 128 x 128 with independent augmentations per modality."""
+
+
+class RotationPairs(_PairDataset):
+    """(vision, tactile, label): one rotation for the pair plus a relative rotation of the
+    tactile image; the label is its bin of ``config.rotation_bins`` (bin k centred on
+    k * 360/N_b degrees, counter-clockwise on screen)."""
+
+    rotation_pair = True
+
+    def _item(self, vision: torch.Tensor, tactile: torch.Tensor, params: Params) -> Item:
+        return {
+            "vision": vision,
+            "tactile": tactile,
+            "label": params["label"],
+            "relative_deg": params["relative_deg"],
+            "index": params["index"],
+        }
+
+
+def augment_on_device(
+    batch: dict[str, torch.Tensor], config: AugmentConfig, device: torch.device | str
+) -> Item:
+    """Augment a batch collated from ``augment="device"`` items on ``device``."""
+    camera = batch["camera"].to(device, non_blocking=True)
+    tactile = batch["tactile_raw"].to(device, non_blocking=True)
+    params = {k: v for k, v in batch.items() if k not in ("camera", "tactile_raw")}
+    vision, touch = apply_batch(camera, tactile, params, config)
+    out: Item = {"vision": vision, "tactile": touch, "index": batch["index"]}
+    if bool((batch["label"] >= 0).all()):
+        out["label"] = batch["label"].to(device)
+        out["relative_deg"] = batch["relative_deg"]
+    return out
