@@ -16,6 +16,7 @@ from schemas.sim import SCENE_PRESETS
 
 PROGRESS_EVERY_S = 10.0
 EVENT_POLL_S = 0.2
+FINAL_STATE_GRACE_S = 1.5
 # every acknowledged sample is logged: one line per few seconds on a real rig, and the journal
 # then says exactly what was acknowledged before any crash
 LOGGED_EVENT_KINDS = {"state", "round", "prompt", "fault", "skip", "info", "sample"}
@@ -114,6 +115,8 @@ def run(args: argparse.Namespace) -> int:
     printer.start()
     try:
         status = daemon.run()
+        # open operator pages poll every quarter second: let them see the final state
+        time.sleep(FINAL_STATE_GRACE_S)
     finally:
         done.set()
         printer.join(timeout=2)

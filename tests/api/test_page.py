@@ -14,30 +14,17 @@ from api.server import RunningServer
 from collector.board import StatusBoard
 from schemas.collector import CollectorState
 from tests.api.conftest import TOKEN, Driver
+from tests.browser import CHROMIUM, CHROMIUM_ARGS, needs_chromium
 
 if TYPE_CHECKING:
     from playwright.sync_api import Browser
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 SCREENSHOT = Path("/tmp/operator_page.png")
 PHONE_SCREENSHOT = Path("/tmp/operator_page_phone.png")
 
 pytestmark = [
     pytest.mark.browser,
-    pytest.mark.skipif(
-        not CHROMIUM.exists(),
-        reason=f"needs Debian's chromium at {CHROMIUM} (apt install chromium)",
-    ),
+    needs_chromium,
 ]
 
 sync_api = pytest.importorskip("playwright.sync_api", reason="needs the playwright package")
