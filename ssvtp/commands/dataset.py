@@ -1,0 +1,278 @@
+"""``ssvtp dataset ...``: create, list, verify, stats, export, import, release, download."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from schemas.errors import SsvtpError
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "dataset", help="dataset versions: verify, stats, export, import, release, download"
+    )
+    sub = parser.add_subparsers(dest="dataset_command", metavar="DATASET_COMMAND", required=True)
+
+    def add(name: str, help_text: str, handler: Any, version: bool = False) -> Any:
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.add_argument("--data", type=Path, default=Path("data"), help="data directory")
+        p.add_argument("--json", action="store_true", help="print the result as JSON")
+        p.add_argument("--no-progress", action="store_true", help="no progress bars")
+        if version:
+            p.add_argument("version", nargs="?", default="latest", help="id, prefix or 'latest'")
+        p.set_defaults(handler=handler)
+        return p
+
+    create = add("create", "freeze the finished shards of DATA/shards into a version", _create)
+    create.add_argument("--test-rounds", help="held-out rounds, e.g. 3,7 (default: by hash)")
+    create.add_argument("--test-fraction", type=float, default=0.1)
+    create.add_argument("--seed", type=int, default=0, help="seed of the round hash")
+    create.add_argument("--description", default="")
+
+    add("list", "list the versions in DATA", _list)
+
+    verify = add(
+        "verify",
+        "check sha256, readability (CRCs), sample counts and alignment of a version "
+        "(--all: every shard in DATA/shards, no manifest)",
+        _verify,
+        version=True,
+    )
+    verify.add_argument("--all", action="store_true", help="every shard file, not a version")
+
+    add("stats", "a version's statistics (counts, per-channel mean/std, forces)", _stats, True)
+
+    export = add("export", "write a version in the public SSVTP/TVL layout", _export, True)
+    export.add_argument("--format", choices=["ssvtp"], default="ssvtp")
+    export.add_argument("--out", type=Path, required=True, help="new folder to write")
+    export.add_argument("--quality", type=int, default=95, help="JPEG quality")
+
+    imp = add("import", "import a folder in the public SSVTP/TVL layout as a version", _import)
+    imp.add_argument("source", type=Path, help="folder with images_rgb/, images_tac/, train.csv")
+    imp.add_argument(
+        "--camera-crop",
+        type=float,
+        help="camera crop as a fraction of the frame's long side (default 0.30, twice the "
+        "original code's 0.15 tactile-sized crop; 1.0 for our own exports)",
+    )
+    imp.add_argument(
+        "--tactile-order",
+        choices=["rgb", "bgr"],
+        default="rgb",
+        help="rgb: ordinary RGB JPEGs (assumed); bgr: red and blue were swapped when saved",
+    )
+    imp.add_argument("--allow-unpaired", action="store_true", help="skip (and report) them")
+    imp.add_argument("--pair-by-index", action="store_true", help="no train.csv: pair by index")
+    imp.add_argument("--round-size", type=int, default=450, help="pairs per imported round")
+    imp.add_argument("--name", help="folder name under DATA/imports")
+
+    release = add("release", "freeze a version into tar parts + SHA256SUMS + card", _release, True)
+    release.add_argument("--out", type=Path, help="new folder (default DATA/releases/<id>)")
+    release.add_argument("--license", default="unspecified", help="licence named in the card")
+    release.add_argument("--part-gb", type=float, default=2.0, help="size bound of one part")
+
+    download = add("download", "download a version into DATA (resumes, verifies)", _download)
+    download.add_argument("url", help="http://host:port[/api/v1/datasets/<id>|latest]")
+    download.add_argument("--retries", type=int, default=3)
+
+
+def _progress(args: argparse.Namespace) -> bool:
+    return not args.no_progress and not args.json and sys.stderr.isatty()
+
+
+def _emit(args: argparse.Namespace, result: Any, text: str) -> None:
+    if args.json:
+        payload = result.model_dump(mode="json") if hasattr(result, "model_dump") else result
+        print(json.dumps(payload, indent=2))
+    else:
+        print(text)
+
+
+def _create(args: argparse.Namespace) -> int:
+    from dataset.versions import create_version
+
+    test_rounds = None
+    if args.test_rounds:
+        try:
+            test_rounds = [int(r) for r in args.test_rounds.split(",") if r.strip()]
+        except ValueError:
+            raise SsvtpError(
+                f"--test-rounds takes integers like 3,7, got {args.test_rounds!r}"
+            ) from None
+    try:
+        manifest, created = create_version(
+            args.data,
+            test_rounds=test_rounds,
+            test_fraction=args.test_fraction,
+            seed=args.seed,
+            description=args.description,
+            progress=_progress(args),
+        )
+    except ValueError as err:
+        raise SsvtpError(str(err)) from err
+    state = "created" if created else "unchanged, already"
+    _emit(
+        args,
+        {"id": manifest.id, "created": created, "samples": manifest.samples},
+        f"dataset {manifest.id}: {state} ({manifest.samples} pairs, {len(manifest.shards)} "
+        f"shards, test rounds {manifest.splits.test})",
+    )
+    return 0
+
+
+def _list(args: argparse.Namespace) -> int:
+    from dataset.versions import DatasetStore
+
+    manifests = DatasetStore(args.data).manifests()
+    rows = [
+        {
+            "id": m.id,
+            "created_unix": m.created_unix,
+            "samples": m.samples,
+            "shards": len(m.shards),
+            "source": m.source,
+            "description": m.description,
+        }
+        for m in manifests
+    ]
+    text = "\n".join(
+        f"{r['id']}  {r['samples']:6d} pairs  {r['shards']:4d} shards  {r['source']}  "
+        f"{r['description']}"
+        for r in rows
+    )
+    _emit(args, rows, text or f"no dataset versions in {args.data}")
+    return 0
+
+
+def _verify(args: argparse.Namespace) -> int:
+    from dataset.errors import IntegrityError
+    from dataset.reader import data_dir_shards
+    from dataset.versions import DatasetStore, verify_paths, verify_version
+
+    def show(check: Any) -> None:
+        if not args.json:
+            print(f"{'ok  ' if check.ok else 'FAIL'} {check.path} ({check.samples} pairs)")
+
+    if args.all:
+        report = verify_paths(data_dir_shards(args.data), on_shard=show)
+    else:
+        store = DatasetStore(args.data)
+        report = verify_version(store, store.resolve(args.version), on_shard=show)
+    if args.json:
+        print(json.dumps(report.model_dump(mode="json"), indent=2))
+    if not report.ok:
+        problems = report.problems
+        raise IntegrityError(
+            f"verify failed: {len(problems)} problems in "
+            f"{sum(not s.ok for s in report.shards)} shards; first: {problems[0]}"
+        )
+    if not args.json:
+        print(f"verified {report.samples} pairs in {len(report.shards)} shards")
+    return 0
+
+
+def _stats(args: argparse.Namespace) -> int:
+    from dataset.versions import DatasetStore
+
+    manifest = DatasetStore(args.data).resolve(args.version)
+    s = manifest.statistics
+    lines = [
+        f"dataset {manifest.id}: {s.samples} pairs ({s.train_samples} train, "
+        f"{s.test_samples} test), {len(s.rounds)} rounds, {len(s.surfaces)} surfaces",
+    ]
+    if s.camera and s.tactile:
+        lines.append(f"camera mean {s.camera.mean} std {s.camera.std}")
+        lines.append(f"tactile mean {s.tactile.mean} std {s.tactile.std}")
+    if s.force_n:
+        f = s.force_n
+        lines.append(f"force N: mean {f.mean} std {f.std} p05 {f.p05} p50 {f.p50} p95 {f.p95}")
+    if s.imported_samples:
+        lines.append(f"{s.imported_samples} imported pairs have no poses or forces")
+    _emit(args, s, "\n".join(lines))
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from dataset.public_layout import export_public
+    from dataset.versions import DatasetStore
+
+    store = DatasetStore(args.data)
+    manifest = store.resolve(args.version)
+    report = export_public(
+        store.reader(manifest), manifest, args.out, quality=args.quality, progress=_progress(args)
+    )
+    _emit(
+        args,
+        report,
+        f"exported {report.pairs} pairs ({report.train} train, {report.test} test) of "
+        f"{report.version} to {report.out}",
+    )
+    return 0
+
+
+def _import(args: argparse.Namespace) -> int:
+    from dataset.public_layout import ImportOptions, import_public
+
+    options = ImportOptions(
+        camera_crop=args.camera_crop,
+        tactile_order=args.tactile_order,
+        allow_unpaired=args.allow_unpaired,
+        pair_by_index=args.pair_by_index,
+        round_size=args.round_size,
+        name=args.name,
+    )
+    report = import_public(args.source, args.data, options, progress=_progress(args))
+    lines = [
+        f"imported {report.pairs} pairs ({report.train} train, {report.test} test) from "
+        f"{report.source} as dataset {report.version} (paired by {report.paired_by})",
+        f"camera crop {report.camera_crop} of the long side; {report.tactile_order_note}",
+        f"poses: {report.poses}",
+    ]
+    if report.swapped:
+        lines.append(
+            f"SWAPPED: {len(report.swapped)} pairs had images_rgb and images_tac swapped and "
+            f"were swapped back, e.g. {report.swapped[0]}"
+        )
+    if report.skipped:
+        lines.append(f"skipped {len(report.skipped)} incomplete pairs, e.g. {report.skipped[0]}")
+    if report.unlisted:
+        lines.append(f"{len(report.unlisted)} files not in the CSVs, e.g. {report.unlisted[0]}")
+    _emit(args, report, "\n".join(lines))
+    return 0
+
+
+def _release(args: argparse.Namespace) -> int:
+    from dataset.archive import release
+    from dataset.versions import DatasetStore
+
+    store = DatasetStore(args.data)
+    manifest = store.resolve(args.version)
+    out = args.out or args.data / "releases" / manifest.id
+    report = release(
+        store,
+        manifest,
+        out,
+        license_name=args.license,
+        part_bytes=int(args.part_gb * 1024**3),
+        progress=_progress(args),
+    )
+    _emit(args, report, f"released {manifest.id}: {len(report.parts)} parts in {report.out}")
+    return 0
+
+
+def _download(args: argparse.Namespace) -> int:
+    from dataset.download import download_version
+
+    report = download_version(args.url, args.data, progress=_progress(args), retries=args.retries)
+    resumed = sum(1 for s in report.shards if s.resumed_from and not s.skipped)
+    _emit(
+        args,
+        report,
+        f"dataset {report.version}: {report.samples} pairs, {report.bytes} bytes verified in "
+        f"{args.data} ({report.fetched_bytes} fetched, {resumed} shards resumed)",
+    )
+    return 0
