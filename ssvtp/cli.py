@@ -18,6 +18,8 @@ from ssvtp import __version__
 COMMAND_MODULES: tuple[str, ...] = (
     "ssvtp.commands.collect",
     "ssvtp.commands.sim",
+    "ssvtp.commands.dataset",
+    "ssvtp.commands.serve",
 )
 
 

@@ -88,7 +88,10 @@ def run(args: argparse.Namespace) -> int:
     daemon = CollectorDaemon(config, rig, board)
 
     token, created = ensure_token(config.data_dir)
-    server = start_server(create_app(token=token, board=board), config.http.host, config.http.port)
+    from api.datasets import dataset_router
+
+    app = create_app(token=token, board=board, extra_routers=[dataset_router(config.data_dir)])
+    server = start_server(app, config.http.host, config.http.port)
     url = f"http://{config.http.host}:{server.port}/"
     print(f"ssvtp collect: operator page {url}", flush=True)
     if created:
