@@ -1,0 +1,227 @@
+"""Training configuration, the checkpoint manifest, and the rotation-bin convention.
+
+The bin convention lives here (not in ``training``) because ``dataset`` makes the rotation labels
+and may import only ``schemas``: both sides must turn an angle into the same bin.
+
+Defaults and where they come from (paper = the SSVTP paper and its appendix, code = the authors'
+original code, see REFERENCE.md):
+
+- d = 8 (paper's grid search), RegNetY-800MF (paper and code), 128 x 128 inputs (code).
+- Adam with its default lr 1e-3 and no weight decay (paper: "Adam with default parameters"; the
+  code used lr 6e-5 with weight decay 1e-5 because it fine-tuned ImageNet weights; here the
+  networks usually start from scratch, no weights can be downloaded), exponential decay
+  gamma = 0.95 per epoch (paper; the code had 0.995), gradient clipping 0.5, batch 512 (paper).
+- Loss: symmetric InfoNCE with a fixed logit scale e (code), see :class:`LossConfig`.
+- Rotation network: N_b = 18 bins (paper; the code had 9), batch 32 (paper).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+BackboneName = Literal["regnet_y_800mf", "regnet_y_400mf", "regnet_y_1_6gf", "resnet18", "tiny"]
+MANIFEST_FORMAT = "ssvtp-checkpoint/1"
+
+
+# --- rotation bins: shared by the dataset (labels) and the rotation network (inference) ------
+
+
+def bin_width(n_bins: int) -> float:
+    return 2.0 * math.pi / n_bins
+
+
+def angle_to_bin(angle_rad: float, n_bins: int) -> int:
+    """The bin of a relative rotation. Bin k is centred on k * 2pi / n_bins, so no rotation is
+    the middle of bin 0 (not its edge, where noise would flip it between bins 0 and n-1).
+
+    The angle is the rotation applied to the tactile image relative to the vision image,
+    counter-clockwise positive as ``torchvision.transforms.functional.rotate`` (degrees there,
+    radians here).
+    """
+    return math.floor(angle_rad / bin_width(n_bins) + 0.5) % n_bins
+
+
+def bin_center(index: int, n_bins: int) -> float:
+    """Centre angle of bin ``index`` in radians, in [0, 2pi)."""
+    return (index % n_bins) * bin_width(n_bins)
+
+
+# --- configuration ---------------------------------------------------------------------------
+
+
+class EncoderConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    backbone: BackboneName = Field("regnet_y_800mf", description="torchvision backbone or 'tiny'")
+    embed_dim: int = Field(8, ge=2, le=1024, description="latent size d (paper: 8)")
+    input_size: int = Field(128, ge=16, le=512, description="square input side in pixels")
+    pretrained_weights: Path | None = Field(
+        None,
+        description="local ImageNet weights (.safetensors, or a torch .pth loaded with "
+        "weights_only=True) for the backbone; none: train from scratch (a notice says so)",
+    )
+
+
+class LossConfig(BaseModel):
+    """InfoNCE over the B x B similarity matrix of a batch.
+
+    ``symmetric`` (default, as the authors' code): (CE(logits) + CE(logits^T)) / 2, so the
+    vision->tactile and tactile->vision retrievals the tasks use are both trained.
+    ``one_sided``: CE(V T^T) against the diagonal, as the paper writes it.
+    logits = scale * V T^T with scale = 1 / temperature. Default fixed scale e (temperature
+    1/e ~ 0.37, the code's value): with d = 8 and a few thousand pairs a bounded scale keeps the
+    embedding from collapsing onto a few sharp clusters; ``learnable_temperature`` trains
+    log(scale) as CLIP does, clamped to ``max_scale``. The paper's formula literally has scale 1.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: Literal["symmetric", "one_sided"] = "symmetric"
+    temperature: float = Field(1.0 / math.e, gt=0.001, le=100.0)
+    learnable_temperature: bool = False
+    max_scale: float = Field(100.0, gt=1.0, description="clamp of a learnable logit scale")
+
+
+class OptimConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    lr: float = Field(1e-3, gt=0, le=1.0)
+    weight_decay: float = Field(0.0, ge=0)
+    lr_gamma: float = Field(0.95, gt=0, le=1.0, description="exponential decay per epoch")
+    grad_clip: float = Field(0.5, gt=0, description="max global gradient norm")
+    batch_size: int = Field(512, ge=2, description="global batch, split over DDP ranks")
+    epochs: int = Field(100, ge=0)
+
+
+class RotationConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    enabled: bool = True
+    backbone: BackboneName = "regnet_y_800mf"
+    bins: int = Field(18, ge=2, le=360, description="N_b (paper: 18, code: 9)")
+    hidden: int = Field(256, ge=8, description="width of the MLP head")
+    pretrained_weights: Path | None = None
+    optim: OptimConfig = Field(default_factory=lambda: OptimConfig(batch_size=32))
+
+
+class ValidationConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    candidates: int = Field(100, ge=2, description="retrieval among this many held-out pairs")
+    every_epochs: int = Field(1, ge=1)
+
+
+class RunConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    seed: int = Field(0, ge=0)
+    state_every_steps: int = Field(
+        50, ge=1, description="write the resumable training state this often (and every epoch)"
+    )
+    num_workers: int = Field(0, ge=0, description="DataLoader worker processes per rank")
+    amp: bool = Field(True, description="mixed precision; only ever used on CUDA")
+    progress: bool = Field(True, description="tqdm progress bars (rank 0)")
+    log_every_steps: int = Field(10, ge=1)
+
+
+class TrainingConfig(BaseModel):
+    """The ``[training]`` section: everything one training run needs besides its data."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    encoder: EncoderConfig = Field(default_factory=EncoderConfig)
+    loss: LossConfig = Field(default_factory=LossConfig)
+    optim: OptimConfig = Field(default_factory=OptimConfig)
+    rotation: RotationConfig = Field(default_factory=RotationConfig)
+    validation: ValidationConfig = Field(default_factory=ValidationConfig)
+    run: RunConfig = Field(default_factory=RunConfig)
+
+
+# --- checkpoint manifest ---------------------------------------------------------------------
+
+FILE_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,100}\.safetensors$"
+VERSION_PATTERN = r"^v[0-9]{4,}$"
+SHA256_PATTERN = r"^[0-9a-f]{64}$"
+
+
+class FileEntry(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    sha256: str = Field(pattern=SHA256_PATTERN)
+    size: int = Field(ge=0, description="bytes")
+
+
+class ShardRef(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    path: str
+    sha256: str = Field(pattern=SHA256_PATTERN)
+
+
+class DatasetLineage(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    version: str | None = Field(None, description="the dataset version id (a content hash)")
+    shards: list[ShardRef] = Field(default_factory=list, description="every shard trained on")
+    samples: int | None = Field(None, ge=0)
+    note: str | None = Field(None, description="e.g. 'synthetic' for test data")
+
+
+class ModelSpec(BaseModel):
+    """Enough to rebuild every network before loading its weights."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    backbone: BackboneName
+    embed_dim: int
+    input_size: int
+    rotation_backbone: BackboneName | None = None
+    rotation_bins: int | None = None
+    rotation_hidden: int | None = None
+
+
+class CheckpointDraft(BaseModel):
+    """What a trainer hands to the registry; the registry adds the version and the date."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    format: Literal["ssvtp-checkpoint/1"] = "ssvtp-checkpoint/1"
+    run_id: str = Field(
+        min_length=1, max_length=100, description="one training run; publishing it twice is a no-op"
+    )
+    parent_version: str | None = Field(None, pattern=VERSION_PATTERN)
+    dataset: DatasetLineage = Field(default_factory=DatasetLineage)
+    model: ModelSpec
+    training_config: dict[str, Any] = Field(default_factory=dict)
+    metrics: dict[str, float] = Field(default_factory=dict)
+    code_version: str = "unknown"
+    networks: dict[str, str] = Field(description="network name -> its file, e.g. vision")
+    files: dict[str, FileEntry] = Field(description="file name -> sha256 and size")
+
+
+class CheckpointManifest(CheckpointDraft):
+    version: str = Field(pattern=VERSION_PATTERN)
+    created: str = Field(description="UTC, ISO 8601")
+
+
+class VersionSummary(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    version: str
+    created: str
+    parent_version: str | None
+    dataset_version: str | None
+    backbone: str
+    metrics: dict[str, float]
+    bytes: int
+
+
+class RegistryListing(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    latest: str | None
+    versions: list[VersionSummary]

@@ -1,0 +1,77 @@
+"""Validation metrics: cross-modal retrieval among N candidates, rotation within one bin.
+
+Retrieval: for each query (a vision embedding, say) the N candidates are the tactile embeddings
+of the same N held-out pairs; a hit at k means fewer than k wrong candidates score at least as
+high as the right one. Ties count against the model, so a collapsed embedding (all equal) scores
+0, not 100%. Chance is k / N.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def retrieval_ranks(queries: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+    """Per query i, how many wrong candidates j != i have sim(i, j) >= sim(i, i)."""
+    sims = queries.float() @ candidates.float().T
+    correct = sims.diagonal()[:, None]
+    beats = sims >= correct
+    beats.fill_diagonal_(False)
+    return beats.sum(dim=1)
+
+
+def retrieval_topk(
+    vision: torch.Tensor, tactile: torch.Tensor, ks: tuple[int, ...] = (1, 5)
+) -> dict[str, float]:
+    """Top-k retrieval both ways among the N = len(vision) pairs given."""
+    if vision.shape != tactile.shape or vision.dim() != 2:
+        raise ValueError("vision and tactile must be (N, d) embeddings of the same N pairs")
+    result: dict[str, float] = {}
+    for name, ranks in (
+        ("v2t", retrieval_ranks(vision, tactile)),
+        ("t2v", retrieval_ranks(tactile, vision)),
+    ):
+        for k in ks:
+            result[f"{name}_top{k}"] = float((ranks < k).float().mean())
+    return result
+
+
+def chunked_retrieval(
+    vision: torch.Tensor, tactile: torch.Tensor, candidates: int, ks: tuple[int, ...] = (1, 5)
+) -> dict[str, float]:
+    """Retrieval among groups of ``candidates`` consecutive pairs, averaged over the groups.
+
+    A remainder smaller than ``candidates`` is dropped (its chance level would differ); a set
+    smaller than one group is scored as one group of its own size (``candidates`` in the result
+    says which N applied).
+    """
+    n = vision.shape[0]
+    if n < 2:
+        return {}
+    group = min(candidates, n)
+    totals: dict[str, float] = {}
+    groups = n // group
+    for g in range(groups):
+        part = slice(g * group, (g + 1) * group)
+        for key, value in retrieval_topk(vision[part], tactile[part], ks).items():
+            totals[key] = totals.get(key, 0.0) + value / groups
+    totals["candidates"] = float(group)
+    return totals
+
+
+def circular_bin_distance(a: torch.Tensor, b: torch.Tensor, n_bins: int) -> torch.Tensor:
+    diff = torch.remainder(a - b, n_bins)
+    return torch.minimum(diff, n_bins - diff)
+
+
+def rotation_accuracy(
+    predicted: torch.Tensor, labels: torch.Tensor, n_bins: int
+) -> dict[str, float]:
+    """Exact-bin accuracy and accuracy within one bin (circular: bin 0 neighbours bin N_b-1)."""
+    if predicted.numel() == 0:
+        return {}
+    distance = circular_bin_distance(predicted.long(), labels.long(), n_bins)
+    return {
+        "rotation_top1": float((distance == 0).float().mean()),
+        "rotation_within1": float((distance <= 1).float().mean()),
+    }

@@ -1,0 +1,129 @@
+"""The rotation network and its inference: a distribution over N_b bins, confidence, direction.
+
+The network sees [vision replicated to 3 channels, tactile] stacked into 6 channels: the
+backbone's first convolution is replaced by a 6-channel one, its classifier by an MLP to N_b
+logits. With ImageNet weights the new stem starts as the old one applied to both images, halved,
+so the first activations keep their scale.
+
+Inference follows the paper and the authors' code: confidence is the variance of the predicted
+distribution over bins (a peaked distribution has a large variance, a flat one zero), and the
+direction is the probability-weighted average of the best bin's centre and its two neighbours'
+(circular, so bin 0 and bin N_b - 1 are neighbours).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import cast
+
+import torch
+from torch import nn
+
+from schemas.training import RotationConfig, bin_width
+from training.models import build_backbone, load_pretrained
+
+
+def _replace_first_conv(module: nn.Module, in_channels: int) -> None:
+    """Swap the first Conv2d of ``module`` for one taking ``in_channels`` (weights tiled)."""
+    for parent in module.modules():
+        for name, child in parent.named_children():
+            if isinstance(child, nn.Conv2d):
+                old = child
+                new = nn.Conv2d(
+                    in_channels,
+                    old.out_channels,
+                    old.kernel_size,  # type: ignore[arg-type]
+                    old.stride,  # type: ignore[arg-type]
+                    old.padding,  # type: ignore[arg-type]
+                    bias=old.bias is not None,
+                )
+                with torch.no_grad():
+                    repeats = math.ceil(in_channels / old.in_channels)
+                    tiled = old.weight.repeat(1, repeats, 1, 1)[:, :in_channels]
+                    new.weight.copy_(tiled * (old.in_channels / in_channels))
+                    if old.bias is not None and new.bias is not None:
+                        new.bias.copy_(old.bias)
+                setattr(parent, name, new)
+                return
+    raise ValueError("the backbone has no Conv2d to replace")
+
+
+class RotationNet(nn.Module):
+    """h(vision, tactile) -> logits over N_b rotation bins."""
+
+    def __init__(self, config: RotationConfig, init_weights: bool = True) -> None:
+        super().__init__()
+        self.n_bins = config.bins
+        self.backbone, features = build_backbone(config.backbone)
+        if init_weights:
+            what = f"{config.backbone} rotation net"
+            load_pretrained(self.backbone, config.pretrained_weights, what)
+        _replace_first_conv(self.backbone, 6)
+        self.backbone.fc = nn.Sequential(
+            nn.Linear(features, config.hidden),
+            nn.ReLU(inplace=True),
+            nn.Linear(config.hidden, config.bins),
+        )
+
+    @staticmethod
+    def stack(vision: torch.Tensor, tactile: torch.Tensor) -> torch.Tensor:
+        return torch.cat([vision.expand(-1, 3, -1, -1), tactile], dim=1)
+
+    def forward(self, vision: torch.Tensor, tactile: torch.Tensor) -> torch.Tensor:
+        return cast(torch.Tensor, self.backbone(self.stack(vision, tactile)))
+
+
+def build_rotation_net(config: RotationConfig, init_weights: bool = True) -> RotationNet:
+    return RotationNet(config, init_weights)
+
+
+@dataclass(frozen=True)
+class RotationPrediction:
+    probs: torch.Tensor  # (B, N_b), rows sum to 1
+    confidence: torch.Tensor  # (B,) variance of each row's probabilities
+    angle: torch.Tensor  # (B,) radians in [0, 2pi)
+    best_bin: torch.Tensor  # (B,) int64
+
+
+def confidence(probs: torch.Tensor) -> torch.Tensor:
+    """Variance of the distribution's values over the bins (population variance)."""
+    return probs.var(dim=-1, unbiased=False)
+
+
+def direction(probs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Angle estimate and best bin: the best bin's centre moved towards the heavier neighbour.
+
+    angle = c_b + w * (p_{b+1} - p_{b-1}) / (p_{b-1} + p_b + p_{b+1}), the weighted mean of the
+    three centres written relative to c_b so that it is correct across the 0 / 2pi wrap.
+    """
+    n_bins = probs.shape[-1]
+    best = probs.argmax(dim=-1)
+    p_best = probs.gather(-1, best[:, None])[:, 0]
+    p_next = probs.gather(-1, ((best + 1) % n_bins)[:, None])[:, 0]
+    p_prev = probs.gather(-1, ((best - 1) % n_bins)[:, None])[:, 0]
+    width = bin_width(n_bins)
+    total = (p_prev + p_best + p_next).clamp_min(1e-12)
+    angle = best.to(probs.dtype) * width + width * (p_next - p_prev) / total
+    return torch.remainder(angle, 2 * math.pi), best
+
+
+def predict_from_logits(logits: torch.Tensor) -> RotationPrediction:
+    return predict_from_probs(torch.softmax(logits.float(), dim=-1))
+
+
+def predict_from_probs(probs: torch.Tensor) -> RotationPrediction:
+    if probs.dim() == 1:
+        probs = probs[None]
+    angle, best = direction(probs)
+    return RotationPrediction(probs=probs, confidence=confidence(probs), angle=angle, best_bin=best)
+
+
+@torch.no_grad()
+def predict(net: RotationNet, vision: torch.Tensor, tactile: torch.Tensor) -> RotationPrediction:
+    was_training = net.training
+    net.eval()
+    try:
+        return predict_from_logits(net(vision, tactile))
+    finally:
+        net.train(was_training)
