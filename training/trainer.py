@@ -1,0 +1,612 @@
+"""The trainer core: any torch Dataset that follows :mod:`training.data_contract` in, a published
+checkpoint version out.
+
+One run = the contrastive phase (vision + tactile encoders, InfoNCE) then the rotation phase
+(rotation network, cross-entropy over N_b bins), each with Adam, exponential learning-rate decay
+per epoch, gradient clipping, mixed precision on CUDA only, DDP when launched by ``torchrun``;
+then rank 0 publishes one version with the validation metrics and the data's lineage.
+
+Resuming: each phase writes its state (networks, optimiser, schedule, scaler, RNG, position in
+the epoch) every ``state_every_steps`` steps and at each epoch end, atomically
+(:mod:`training.checkpoint_io`). Run the same command again after a kill and it continues from
+the last state: the batches of an epoch come from a permutation seeded by (seed, epoch), so the
+remaining batches are exactly those the killed run had not done. Augmentation randomness inside
+a dataset is not replayed. A finished phase is marked done and skipped; publishing twice is a
+no-op in the registry (the run id), so a kill at any point never yields two versions.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any, Protocol
+
+import torch
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader, Dataset, Sampler
+from tqdm import tqdm  # type: ignore[import-untyped]
+
+from schemas.errors import SsvtpError
+from schemas.training import CheckpointManifest, ModelSpec, OptimConfig, TrainingConfig
+from training import checkpoint_io
+from training.data_contract import check_pair_batch, check_rotation_batch
+from training.distributed import DistContext, gather_with_grad, init_distributed, shutdown
+from training.losses import ContrastiveLoss
+from training.metrics import chunked_retrieval, rotation_accuracy
+from training.models import build_encoders
+from training.registry import DraftFields, publish
+from training.rotation import build_rotation_net
+
+RUN_JSON = "run.json"
+PUBLISHED_JSON = "published.json"
+METRICS_CSV = "metrics.csv"
+
+
+class TrainingError(SsvtpError):
+    """Training cannot start or continue; the message says why."""
+
+
+# --- batches: a seeded permutation per epoch, split over ranks --------------------------------
+
+
+class EpochBatches(Sampler[list[int]]):
+    """This rank's share of each global batch of a seeded per-epoch permutation.
+
+    The incomplete last global batch is dropped (a batch of one has a trivial InfoNCE loss); a
+    dataset smaller than one batch makes a single batch of all it has.
+    """
+
+    def __init__(self, length: int, batch_size: int, seed: int, context: DistContext) -> None:
+        self.length, self.seed, self.context = length, seed, context
+        global_batch = min(batch_size, length) // context.world * context.world
+        if global_batch < context.world or global_batch < 2:
+            raise TrainingError(
+                f"{length} samples cannot make a batch of at least 2 on each of "
+                f"{context.world} ranks"
+            )
+        self.global_batch = global_batch
+        self.local_batch = global_batch // context.world
+        self.epoch, self.start = 0, 0
+
+    def steps_per_epoch(self) -> int:
+        return self.length // self.global_batch
+
+    def set_epoch(self, epoch: int, start_step: int = 0) -> None:
+        self.epoch, self.start = epoch, start_step
+
+    def __len__(self) -> int:
+        return self.steps_per_epoch() - self.start
+
+    def __iter__(self) -> Iterator[list[int]]:
+        generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+        order = torch.randperm(self.length, generator=generator).tolist()
+        rank = self.context.rank
+        for step in range(self.start, self.steps_per_epoch()):
+            first = step * self.global_batch + rank * self.local_batch
+            yield order[first : first + self.local_batch]
+
+
+# --- the two phases ---------------------------------------------------------------------------
+
+
+class Phase(Protocol):
+    name: str
+    networks: dict[str, nn.Module]  # published
+    extras: dict[str, nn.Module]  # trained and resumed, not published (a learnable scale)
+
+    def loss(
+        self, batch: Any, wrapped: Mapping[str, nn.Module], ctx: DistContext
+    ) -> torch.Tensor: ...
+
+    def validate(self, dataset: Dataset[Any], ctx: DistContext) -> dict[str, float]: ...
+
+
+def _to(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]:
+    return {
+        k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v
+        for k, v in batch.items()
+    }
+
+
+def _eval_batches(dataset: Dataset[Any], batch_size: int, workers: int) -> DataLoader[Any]:
+    return DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers)
+
+
+@dataclass
+class ContrastivePhase:
+    config: TrainingConfig
+    name: str = "contrastive"
+    networks: dict[str, nn.Module] = field(default_factory=dict)
+    extras: dict[str, nn.Module] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        vision, tactile = build_encoders(self.config.encoder)
+        self.networks = {"vision": vision, "tactile": tactile}
+        self.extras = {"loss": ContrastiveLoss(self.config.loss)}
+
+    def loss(self, batch: Any, wrapped: Mapping[str, nn.Module], ctx: DistContext) -> torch.Tensor:
+        pair = check_pair_batch(batch, self.config.encoder.input_size)
+        v = wrapped["vision"](pair["vision"].to(ctx.device, non_blocking=True))
+        t = wrapped["tactile"](pair["tactile"].to(ctx.device, non_blocking=True))
+        # negatives from every rank: the loss is the one of the global batch, as on one GPU
+        loss: torch.Tensor = self.extras["loss"](gather_with_grad(v, ctx), gather_with_grad(t, ctx))
+        return loss
+
+    @torch.no_grad()
+    def validate(self, dataset: Dataset[Any], ctx: DistContext) -> dict[str, float]:
+        vision, tactile = self.networks["vision"], self.networks["tactile"]
+        vs, ts = [], []
+        for batch in _eval_batches(dataset, 256, self.config.run.num_workers):
+            pair = check_pair_batch(batch, self.config.encoder.input_size)
+            vs.append(vision(pair["vision"].to(ctx.device)).float().cpu())
+            ts.append(tactile(pair["tactile"].to(ctx.device)).float().cpu())
+        if not vs:
+            return {}
+        return chunked_retrieval(torch.cat(vs), torch.cat(ts), self.config.validation.candidates)
+
+
+@dataclass
+class RotationPhase:
+    config: TrainingConfig
+    name: str = "rotation"
+    networks: dict[str, nn.Module] = field(default_factory=dict)
+    extras: dict[str, nn.Module] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.networks = {"rotation": build_rotation_net(self.config.rotation)}
+
+    def loss(self, batch: Any, wrapped: Mapping[str, nn.Module], ctx: DistContext) -> torch.Tensor:
+        rot = check_rotation_batch(batch, self.config.rotation.bins, self.config.encoder.input_size)
+        logits = wrapped["rotation"](
+            rot["vision"].to(ctx.device, non_blocking=True),
+            rot["tactile"].to(ctx.device, non_blocking=True),
+        )
+        return nn.functional.cross_entropy(logits.float(), rot["label"].to(ctx.device))
+
+    @torch.no_grad()
+    def validate(self, dataset: Dataset[Any], ctx: DistContext) -> dict[str, float]:
+        net, bins = self.networks["rotation"], self.config.rotation.bins
+        predicted, labels = [], []
+        for batch in _eval_batches(dataset, 256, self.config.run.num_workers):
+            rot = check_rotation_batch(batch, bins, self.config.encoder.input_size)
+            logits = net(rot["vision"].to(ctx.device), rot["tactile"].to(ctx.device))
+            predicted.append(logits.argmax(dim=-1).cpu())
+            labels.append(rot["label"])
+        if not predicted:
+            return {}
+        return rotation_accuracy(torch.cat(predicted), torch.cat(labels), bins)
+
+
+# --- metrics out ------------------------------------------------------------------------------
+
+
+class MetricsLog:
+    """Long-format CSV (time, phase, epoch, step, split, metric, value), appended across resumes;
+    TensorBoard event files too when ``torch.utils.tensorboard`` imports (it needs the separate
+    ``tensorboard`` package, which this project does not depend on)."""
+
+    _told = False
+
+    def __init__(self, run_dir: Path, enabled: bool) -> None:
+        self.enabled = enabled
+        self.path = run_dir / METRICS_CSV
+        self.writer: Any = None
+        if not enabled:
+            return
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(run_dir / "tensorboard"))
+        except ImportError:
+            if not MetricsLog._told:
+                MetricsLog._told = True
+                print(
+                    f"ssvtp train: TensorBoard is not installed; metrics go to {self.path} only",
+                    file=sys.stderr,
+                    flush=True,
+                )
+
+    def log(
+        self, phase: str, epoch: int, step: int, split: str, values: Mapping[str, float]
+    ) -> None:
+        if not self.enabled or not values:
+            return
+        new = not self.path.exists()
+        with self.path.open("a", newline="") as stream:
+            writer = csv.writer(stream)
+            if new:
+                writer.writerow(["time_unix", "phase", "epoch", "step", "split", "metric", "value"])
+            now = f"{time.time():.3f}"
+            for name, value in values.items():
+                writer.writerow([now, phase, epoch, step, split, name, f"{value:.6g}"])
+        if self.writer is not None:
+            for name, value in values.items():
+                self.writer.add_scalar(f"{phase}/{split}/{name}", value, step)
+            self.writer.flush()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+# --- the loop ---------------------------------------------------------------------------------
+
+
+@dataclass
+class PhaseResult:
+    metrics: dict[str, float]
+    losses: list[float]  # mean training loss per epoch, as logged
+    steps: int
+
+
+def _params(phase: Phase) -> list[nn.Parameter]:
+    modules = [*phase.networks.values(), *phase.extras.values()]
+    return [p for m in modules for p in m.parameters() if p.requires_grad]
+
+
+def _state_tensors(
+    phase: Phase, optimizer: torch.optim.Optimizer, scaler: torch.amp.GradScaler
+) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    tensors: dict[str, torch.Tensor] = {}
+    for name, module in {**phase.networks, **phase.extras}.items():
+        for key, value in module.state_dict().items():
+            tensors[f"model.{name}.{key}"] = value
+    optim_tensors, optim_rest = checkpoint_io.split_state_dict(optimizer.state_dict(), "optim")
+    scaler_tensors, scaler_rest = checkpoint_io.split_state_dict(scaler.state_dict(), "scaler")
+    tensors.update(optim_tensors)
+    tensors.update(scaler_tensors)
+    tensors["rng.torch"] = torch.get_rng_state()
+    return tensors, {"optimizer": optim_rest, "scaler": scaler_rest}
+
+
+def _restore(
+    phase: Phase,
+    optimizer: torch.optim.Optimizer,
+    scaler: torch.amp.GradScaler,
+    tensors: Mapping[str, torch.Tensor],
+    info: Mapping[str, Any],
+) -> None:
+    for name, module in {**phase.networks, **phase.extras}.items():
+        prefix = f"model.{name}."
+        module.load_state_dict(
+            {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
+        )
+    optimizer.load_state_dict(checkpoint_io.join_state_dict(info["optimizer"], tensors))
+    scaler_state = checkpoint_io.join_state_dict(info["scaler"], tensors)
+    if scaler_state:  # a disabled scaler (CPU) saves {} and refuses to load it
+        scaler.load_state_dict(scaler_state)
+    torch.set_rng_state(tensors["rng.torch"])
+
+
+def fit(
+    phase: Phase,
+    train_data: Dataset[Any],
+    val_data: Dataset[Any] | None,
+    optim: OptimConfig,
+    config: TrainingConfig,
+    state_dir: Path,
+    ctx: DistContext,
+    log: MetricsLog,
+    initial: Mapping[str, Mapping[str, torch.Tensor]] | None = None,
+    max_steps: int | None = None,
+) -> PhaseResult:
+    """Train one phase to ``optim.epochs`` epochs (resuming from ``state_dir``), validate, and
+    return the last validation metrics. ``max_steps`` stops early (benchmarks)."""
+    run = config.run
+    for module in [*phase.networks.values(), *phase.extras.values()]:
+        module.to(ctx.device)
+    params = _params(phase)
+    optimizer = torch.optim.Adam(params, lr=optim.lr, weight_decay=optim.weight_decay)
+    use_amp = run.amp and ctx.device.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    sampler = EpochBatches(len(train_data), optim.batch_size, run.seed, ctx)  # type: ignore[arg-type]
+
+    epoch, start_step, global_step = 0, 0, 0
+    losses: list[float] = []
+    saved = checkpoint_io.load_training_state(state_dir)
+    if saved is not None:
+        tensors, info = saved
+        _restore(phase, optimizer, scaler, tensors, info)
+        epoch, start_step, global_step = info["epoch"], info["step_in_epoch"], info["global_step"]
+        losses = list(info.get("losses", []))
+        if info.get("done"):
+            return PhaseResult(dict(info["metrics"]), losses, global_step)
+        if ctx.is_main:
+            print(
+                f"ssvtp train: {phase.name}: resuming at epoch {epoch + 1}, step {start_step} "
+                f"of {sampler.steps_per_epoch()} (global step {global_step})",
+                file=sys.stderr,
+                flush=True,
+            )
+    elif initial:
+        for name, module in phase.networks.items():
+            if name in initial:
+                module.load_state_dict(initial[name])
+
+    # the schedule is a pure function of the epoch: rebuilt, not restored, so it cannot drift
+    def set_lr(for_epoch: int) -> None:
+        for group in optimizer.param_groups:
+            group["lr"] = optim.lr * optim.lr_gamma**for_epoch
+
+    wrapped: dict[str, nn.Module] = dict(phase.networks)
+    if ctx.active:
+        device_ids = [ctx.device.index] if ctx.device.type == "cuda" else None
+        wrapped = {
+            n: DistributedDataParallel(m, device_ids=device_ids) for n, m in phase.networks.items()
+        }
+    loader = DataLoader(
+        train_data,
+        batch_sampler=sampler,
+        num_workers=run.num_workers,
+        pin_memory=ctx.device.type == "cuda",
+        persistent_workers=False,
+    )
+
+    def save(done: bool = False, metrics: Mapping[str, float] | None = None) -> None:
+        if not ctx.is_main:
+            return
+        tensors, rest = _state_tensors(phase, optimizer, scaler)
+        info = {
+            **rest,
+            "phase": phase.name,
+            "epoch": epoch,
+            "step_in_epoch": start_step,
+            "global_step": global_step,
+            "losses": losses,
+            "done": done,
+            "metrics": dict(metrics or {}),
+        }
+        checkpoint_io.save_training_state(state_dir, global_step, tensors, info)
+
+    metrics: dict[str, float] = {}
+    steps_per_epoch = sampler.steps_per_epoch()
+    while epoch < optim.epochs:
+        set_lr(epoch)
+        for module in [*phase.networks.values(), *phase.extras.values()]:
+            module.train()
+        sampler.set_epoch(epoch, start_step)
+        bar = tqdm(
+            loader,
+            total=steps_per_epoch,
+            initial=start_step,
+            desc=f"{phase.name} {epoch + 1}/{optim.epochs}",
+            disable=not (run.progress and ctx.is_main),
+            leave=False,
+            mininterval=0.5,
+            file=sys.stderr,
+        )
+        running, count = 0.0, 0
+        for batch in bar:
+            with torch.autocast(device_type=ctx.device.type, dtype=torch.float16, enabled=use_amp):
+                loss = phase.loss(batch, wrapped, ctx)
+            value = float(loss.detach())
+            if not math.isfinite(value):
+                raise TrainingError(
+                    f"{phase.name}: the loss became {value} at step {global_step}; lower the "
+                    "learning rate or check the data"
+                )
+            optimizer.zero_grad(set_to_none=True)
+            scaled: torch.Tensor = scaler.scale(loss)
+            scaled.backward()  # type: ignore[no-untyped-call]
+            scaler.unscale_(optimizer)
+            grad_norm = float(nn.utils.clip_grad_norm_(params, optim.grad_clip))
+            scaler.step(optimizer)
+            scaler.update()
+            global_step += 1
+            start_step += 1
+            running += value
+            count += 1
+            bar.set_postfix(loss=f"{value:.4f}", refresh=False)
+            if global_step % run.log_every_steps == 0:
+                log.log(
+                    phase.name, epoch, global_step, "train", {"loss": value, "grad_norm": grad_norm}
+                )
+            if global_step % run.state_every_steps == 0:
+                save()
+            if max_steps is not None and global_step >= max_steps:
+                break
+        bar.close()
+        epoch_loss = running / max(count, 1)
+        if count:
+            losses.append(epoch_loss)
+        epoch += 1
+        start_step = 0
+        summary: dict[str, float] = {
+            "epoch_loss": epoch_loss,
+            "lr": optimizer.param_groups[0]["lr"],
+        }
+        loss_module = phase.extras.get("loss")
+        if isinstance(loss_module, ContrastiveLoss):
+            summary["logit_scale"] = float(loss_module.scale())
+        log.log(phase.name, epoch, global_step, "train", summary)
+        last = epoch >= optim.epochs or (max_steps is not None and global_step >= max_steps)
+        if val_data is not None and (epoch % config.validation.every_epochs == 0 or last):
+            metrics = _validate(phase, val_data, ctx)
+            log.log(phase.name, epoch, global_step, "val", metrics)
+        save()
+        if max_steps is not None and global_step >= max_steps:
+            break
+    if val_data is not None and not metrics:
+        metrics = _validate(phase, val_data, ctx)
+    save(done=True, metrics=metrics)
+    ctx.barrier()
+    return PhaseResult(metrics, losses, global_step)
+
+
+def _validate(phase: Phase, val_data: Dataset[Any], ctx: DistContext) -> dict[str, float]:
+    if not ctx.is_main:
+        return {}
+    modules = [*phase.networks.values(), *phase.extras.values()]
+    for module in modules:
+        module.eval()
+    try:
+        return phase.validate(val_data, ctx)
+    finally:
+        for module in modules:
+            module.train()
+
+
+# --- a whole run ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TrainingData:
+    """The datasets of one run; rotation ones may be None (no rotation network then)."""
+
+    pairs_train: Dataset[Any]
+    pairs_val: Dataset[Any] | None = None
+    rotation_train: Dataset[Any] | None = None
+    rotation_val: Dataset[Any] | None = None
+    lineage: Mapping[str, Any] = field(default_factory=dict)  # schemas.training.DatasetLineage
+
+
+def code_version() -> str:
+    try:
+        base = version("ssvtp")
+    except PackageNotFoundError:
+        base = "0.0.0+unknown"
+    try:
+        repo = Path(__file__).resolve().parents[1]
+        commit = subprocess.run(
+            ["git", "-C", str(repo), "rev-parse", "--short=12", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+        return f"{base}+g{commit}{'.dirty' if dirty else ''}"
+    except (OSError, subprocess.SubprocessError):
+        return base
+
+
+def _run_identity(run_dir: Path, config: TrainingConfig, ctx: DistContext) -> str:
+    """The run's id, created on its first start; a resume with another config is refused."""
+    path = run_dir / RUN_JSON
+    wanted = config.model_dump(mode="json")
+    if ctx.is_main and not path.exists():
+        run_dir.mkdir(parents=True, exist_ok=True)
+        checkpoint_io.atomic_write_json(path, {"run_id": uuid.uuid4().hex, "config": wanted})
+    ctx.barrier()
+    saved = json.loads(path.read_text())
+    if saved["config"] != wanted:
+        raise TrainingError(
+            f"{run_dir} holds a run with another training configuration; resume it with the "
+            "same configuration or choose a new run directory"
+        )
+    return str(saved["run_id"])
+
+
+def model_spec(config: TrainingConfig, with_rotation: bool) -> ModelSpec:
+    return ModelSpec(
+        backbone=config.encoder.backbone,
+        embed_dim=config.encoder.embed_dim,
+        input_size=config.encoder.input_size,
+        rotation_backbone=config.rotation.backbone if with_rotation else None,
+        rotation_bins=config.rotation.bins if with_rotation else None,
+        rotation_hidden=config.rotation.hidden if with_rotation else None,
+    )
+
+
+def train_and_publish(
+    config: TrainingConfig,
+    data: TrainingData,
+    run_dir: Path,
+    registry: str | Path,
+    *,
+    parent_version: str | None = None,
+    initial: Mapping[str, Mapping[str, torch.Tensor]] | None = None,
+    token: str | None = None,
+    ctx: DistContext | None = None,
+) -> CheckpointManifest | None:
+    """Train both phases (resuming whatever ``run_dir`` holds) and publish one version.
+
+    Returns the published manifest on rank 0, None on the other ranks. ``initial`` (network
+    name -> state dict, e.g. the parent version's) seeds networks of a fresh run.
+    """
+    own_ctx = ctx is None
+    ctx = ctx or init_distributed()
+    try:
+        torch.manual_seed(config.run.seed)
+        run_id = _run_identity(run_dir, config, ctx)
+        log = MetricsLog(run_dir, enabled=ctx.is_main)
+        try:
+            contrastive = ContrastivePhase(config)
+            result = fit(
+                contrastive,
+                data.pairs_train,
+                data.pairs_val,
+                config.optim,
+                config,
+                run_dir / "contrastive",
+                ctx,
+                log,
+                initial,
+            )
+            networks = {n: m.state_dict() for n, m in contrastive.networks.items()}
+            metrics = dict(result.metrics)
+            if result.losses:
+                metrics["train_loss_first_epoch"] = result.losses[0]
+                metrics["train_loss_last_epoch"] = result.losses[-1]
+            with_rotation = config.rotation.enabled and data.rotation_train is not None
+            if with_rotation:
+                assert data.rotation_train is not None
+                rotation = RotationPhase(config)
+                rot = fit(
+                    rotation,
+                    data.rotation_train,
+                    data.rotation_val,
+                    config.rotation.optim,
+                    config,
+                    run_dir / "rotation",
+                    ctx,
+                    log,
+                    initial,
+                )
+                networks.update({n: m.state_dict() for n, m in rotation.networks.items()})
+                metrics.update(rot.metrics)
+        finally:
+            log.close()
+        if not ctx.is_main:
+            return None
+        fields = DraftFields(
+            run_id=run_id,
+            model=model_spec(config, with_rotation).model_dump(),
+            parent_version=parent_version,
+            dataset=dict(data.lineage),
+            training_config=config.model_dump(mode="json"),
+            metrics=metrics,
+            code_version=code_version(),
+        )
+        manifest = publish(registry, networks, fields, token=token)
+        checkpoint_io.atomic_write_json(
+            run_dir / PUBLISHED_JSON, {"version": manifest.version, "registry": str(registry)}
+        )
+        return manifest
+    finally:
+        if own_ctx:
+            shutdown(ctx)
+
+
+def set_threads_for_world() -> None:
+    """One process per CPU slot: share the cores instead of oversubscribing them."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not torch.cuda.is_available():
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // world))
