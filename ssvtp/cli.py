@@ -20,6 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "ssvtp.commands.sim",
     "ssvtp.commands.dataset",
     "ssvtp.commands.serve",
+    "ssvtp.commands.checkpoints",
 )
 
 

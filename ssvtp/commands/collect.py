@@ -88,9 +88,11 @@ def run(args: argparse.Namespace) -> int:
     daemon = CollectorDaemon(config, rig, board)
 
     token, created = ensure_token(config.data_dir)
+    from api.checkpoints import checkpoints_router
     from api.datasets import dataset_router
 
-    app = create_app(token=token, board=board, extra_routers=[dataset_router(config.data_dir)])
+    routers = [dataset_router(config.data_dir), checkpoints_router(config.data_dir / "checkpoints")]
+    app = create_app(token=token, board=board, extra_routers=routers)
     server = start_server(app, config.http.host, config.http.port)
     url = f"http://{config.http.host}:{server.port}/"
     print(f"ssvtp collect: operator page {url}", flush=True)

@@ -25,9 +25,10 @@ def register(subparsers: Any) -> None:
 
 def routers(data_dir: Path) -> list[Any]:
     """The routers a mirror serves (one line per service)."""
+    from api.checkpoints import checkpoints_router
     from api.datasets import dataset_router
 
-    return [dataset_router(data_dir)]
+    return [dataset_router(data_dir), checkpoints_router(data_dir / "checkpoints")]
 
 
 def run(args: argparse.Namespace) -> int:
