@@ -1,0 +1,161 @@
+"""Augmentations: torchvision v2 semantics, CPU/GPU-path parity, seeds, rotation labels."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torchvision.transforms.v2.functional as TF  # noqa: N812
+from torch.utils.data import DataLoader, default_collate
+from torchvision.transforms import InterpolationMode
+
+from dataset.augment import (
+    AugmentConfig,
+    _warp,
+    adjust_brightness,
+    adjust_contrast,
+    adjust_hue,
+    adjust_saturation,
+    angle_of_blob,
+    apply_numpy,
+    draw_params,
+    prescale,
+    rotation_label,
+    stack_params,
+    to_float_nchw,
+)
+from dataset.manifest import Manifest
+from dataset.reader import ShardReader
+from dataset.torch_datasets import ContrastivePairs, RotationPairs, augment_on_device
+from dataset.versions import DatasetStore
+
+
+@pytest.fixture(scope="module")
+def reader(collected: Path, version: Manifest) -> ShardReader:
+    return DatasetStore(collected).reader(version)
+
+
+def test_geometry_equals_torchvision_rotate_then_center_crop() -> None:
+    config = AugmentConfig()
+    gen = torch.Generator().manual_seed(0)
+    camera = torch.randint(0, 256, (3, 256, 256), dtype=torch.uint8, generator=gen)
+    cam, _ = to_float_nchw(camera, torch.zeros(3, 8, 8, 3, dtype=torch.uint8))
+    angles = torch.tensor([17.0, 123.5, 301.0])
+    out = _warp(
+        cam,
+        torch.full((3,), 0.125),
+        angles,
+        torch.zeros(3, 2),
+        torch.zeros(3, dtype=torch.bool),
+        config,
+    )
+    for i in range(3):
+        ref = TF.center_crop(
+            TF.rotate(cam[i], float(angles[i]), interpolation=InterpolationMode.BILINEAR),
+            [128, 128],
+        )
+        assert (ref - out[i]).abs().max() < 1e-3
+
+
+@pytest.mark.parametrize(
+    ("ours", "theirs", "factors"),
+    [
+        (adjust_brightness, TF.adjust_brightness, [0.8, 1.0, 1.1]),
+        (adjust_contrast, TF.adjust_contrast, [0.7, 1.0, 1.3]),
+        (adjust_saturation, TF.adjust_saturation, [0.8, 1.0, 1.2]),
+        (adjust_hue, TF.adjust_hue, [-0.05, 0.0, 0.05]),
+    ],
+)
+def test_colour_ops_equal_torchvision_v2(
+    ours: object, theirs: object, factors: list[float]
+) -> None:
+    x = torch.rand(3, 3, 40, 30, generator=torch.Generator().manual_seed(1))
+    out = ours(x, torch.tensor(factors))  # type: ignore[operator]
+    for i, f in enumerate(factors):
+        assert (out[i] - theirs(x[i], f)).abs().max() < 1e-5  # type: ignore[operator]
+
+
+def test_worker_path_and_device_path_give_the_same_pairs(reader: ShardReader) -> None:
+    cpu = ContrastivePairs(reader, seed=3)
+    device = ContrastivePairs(reader, seed=3, augment="device")
+    positions = [0, 5, 11, 30]
+    expected = default_collate([cpu[p] for p in positions])
+    got = augment_on_device(default_collate([device[p] for p in positions]), cpu.config, "cpu")
+    for key in ("vision", "tactile"):
+        assert got[key].shape == expected[key].shape == (4, 3, 128, 128)
+        diff = (got[key] - expected[key]).abs()
+        assert float(diff.mean()) < 1.5 / 255 and float(diff.max()) < 12 / 255
+
+
+def test_same_seed_same_pairs_new_epoch_new_pairs(reader: ShardReader) -> None:
+    a, b = ContrastivePairs(reader, seed=7), ContrastivePairs(reader, seed=7)
+    assert torch.equal(a[4]["vision"], b[4]["vision"])
+    assert torch.equal(a[4]["tactile"], b[4]["tactile"])
+    b.set_epoch(1)
+    assert not torch.equal(a[4]["vision"], b[4]["vision"])
+    assert not torch.equal(a[4]["vision"], ContrastivePairs(reader, seed=8)[4]["vision"])
+
+
+def test_dataloader_workers_open_their_own_files_and_agree(reader: ShardReader) -> None:
+    data = RotationPairs(reader, seed=2)
+    in_process = next(iter(DataLoader(data, batch_size=6, num_workers=0)))
+    in_workers = next(iter(DataLoader(data, batch_size=6, num_workers=2)))
+    assert torch.equal(in_process["vision"], in_workers["vision"])
+    assert torch.equal(in_process["label"], in_workers["label"])
+
+
+def test_no_border_in_the_camera_crop_at_any_angle() -> None:
+    config = AugmentConfig()
+    camera = np.full((256, 256), 200, np.uint8)
+    tactile = np.full((320, 240, 3), 200, np.uint8)
+    tactile, tactile_mm = prescale(tactile, 0.05, config)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        params = draw_params(rng, AugmentConfig(color=False), 0.125, tactile_mm)
+        vision, touch = apply_numpy(camera, tactile, params, AugmentConfig(color=False))
+        assert float(vision.min()) > 0.75  # no black fill reaches the crop
+        assert float(touch.min()) == 0.0  # the tactile padding is the sensor's own edge
+
+
+def _blob_pair() -> tuple[np.ndarray, np.ndarray]:
+    """An aligned synthetic pair: one bright disc 4 mm right of and 2 mm above the centre."""
+    cam = np.zeros((256, 256), np.uint8)
+    tac = np.zeros((320, 240, 3), np.uint8)
+    yy, xx = np.mgrid[0:256, 0:256]
+    cam[((xx - 127.5) * 0.125 - 4) ** 2 + ((yy - 127.5) * 0.125 + 2) ** 2 < 1.5**2] = 255
+    yy, xx = np.mgrid[0:320, 0:240]
+    tac[((xx - 119.5) * 0.05 - 4) ** 2 + ((yy - 159.5) * 0.05 + 2) ** 2 < 1.5**2] = 255
+    return cam, tac
+
+
+def test_rotation_labels_match_the_applied_relative_rotation() -> None:
+    # no shift: a 0.3 mm shift turns a blob 4.5 mm out by up to 4 degrees, noise for this check
+    config = AugmentConfig(color=False, translate=0.0)
+    cam, tac = _blob_pair()
+    tac, tac_mm = prescale(tac, 0.05, config)
+    rng = np.random.default_rng(11)
+    width = config.bin_deg
+    for _ in range(40):
+        params = draw_params(rng, config, 0.125, tac_mm, rotation_pair=True)
+        vision, touch = apply_numpy(cam, tac, params, config)
+        measured = (angle_of_blob(touch) - angle_of_blob(vision)) % 360.0
+        label = int(params["label"])
+        # the label's bin centre is within half a bin (plus resampling error) of what was done
+        error = (measured - label * width + 180.0) % 360.0 - 180.0
+        assert abs(error) <= width / 2 + 2.0, (measured, label)
+        truth = (measured - float(params["relative_deg"]) + 180.0) % 360.0 - 180.0
+        assert abs(truth) < 2.0  # and the image turned by exactly the recorded angle
+        assert label == int(rotation_label(float(params["relative_deg"]), 18))
+    # a flip of both images keeps the relation (the flip comes before the rotations)
+    assert math.isclose(float(rotation_label(9.99, 18)), 0) and rotation_label(10.01, 18) == 1
+
+
+def test_contrastive_rotations_are_independent_per_modality() -> None:
+    rng = np.random.default_rng(0)
+    params = stack_params([draw_params(rng, AugmentConfig(), 0.125, 0.125) for _ in range(64)])
+    assert not torch.allclose(params["v_angle"], params["t_angle"])
+    assert bool((params["v_flip"] != params["t_flip"]).any())
+    assert float(params["v_shift"].abs().max()) <= 0.02 * 16.0
