@@ -64,7 +64,11 @@ class CollectorProcess:
         self._reader.join(timeout=5)
 
     def wait(self, timeout: float) -> int:
-        code = self.proc.wait(timeout=timeout)
+        try:
+            code = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:  # never leave a collector running behind a test
+            self.kill()
+            raise
         self._reader.join(timeout=5)
         return code
 
@@ -79,6 +83,7 @@ class SoakReport:
     shards: int = 0
     unfinished_left: int = 0
     unreadable: list[str] = field(default_factory=list)
+    early_finish: bool = False  # a run reached the target before the last kill
     final_exit: int | None = None
     final_output_tail: list[str] = field(default_factory=list)
     seconds: float = 0.0
@@ -99,6 +104,7 @@ class SoakReport:
             and self.duplicates == 0
             and self.unfinished_left == 0
             and not self.unreadable
+            and not self.early_finish
         )
 
     def summary(self) -> str:
@@ -126,6 +132,10 @@ def run_kill_soak(
         else:
             run.wait_for_samples(1, timeout=30)
             time.sleep(float(rng.uniform(0.0, 0.6)))
+        if run.proc.poll() is not None:
+            # it reached the target by itself: the kills so far are all there is to test
+            report.early_finish = True
+            break
         run.kill()
         report.kills += 1
         acked = run.acknowledged()

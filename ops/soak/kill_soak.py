@@ -38,7 +38,12 @@ def main() -> int:
         description=__doc__, formatter_class=argparse.RawTextHelpFormatter
     )
     parser.add_argument("--kills", type=int, default=300)
-    parser.add_argument("--target", type=int, default=1500)
+    parser.add_argument(
+        "--target",
+        type=int,
+        help="pairs to collect in all (default: 30 per kill, so every "
+        "kill lands before the target is reached)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--keep", type=Path, help="work here instead of a temporary directory")
     parser.add_argument("--json", action="store_true")
@@ -47,7 +52,8 @@ def main() -> int:
     work.mkdir(parents=True, exist_ok=True)
     data = work / "data"
     config = work / "collector.toml"
-    config.write_text(CONFIG.format(data=data, target=args.target))
+    target = args.target or 30 * args.kills
+    config.write_text(CONFIG.format(data=data, target=target))
     report = run_kill_soak(config, data, kills=args.kills, seed=args.seed, final_timeout_s=1800)
     if args.json:
         print(

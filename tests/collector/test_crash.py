@@ -12,7 +12,7 @@ from schemas.shards import SHARD_DIR
 from tests.collector.conftest import small_config_text
 
 KILLS = 20
-TARGET = 200
+TARGET = 400
 
 
 @pytest.mark.slow
