@@ -94,7 +94,7 @@ def _not_found(detail: str) -> HTTPException:
 
 def _unsatisfiable(size: int) -> Response:
     return Response(
-        status_code=status.HTTP_416_REQUESTED_RANGE_NOT_SATISFIABLE,
+        status_code=status.HTTP_416_RANGE_NOT_SATISFIABLE,
         headers={"Content-Range": f"bytes */{size}", "Accept-Ranges": "bytes"},
     )
 
