@@ -369,14 +369,21 @@ def _warp_numpy(
     image: U8, mm_per_px: float, angle: float, shift: F32, flip: bool, config: AugmentConfig
 ) -> U8:
     height, width = image.shape[:2]
-    theta = _theta(
-        torch.tensor([angle], dtype=torch.float64),
-        torch.from_numpy(np.asarray(shift, np.float64)).view(1, 2),
-        torch.tensor([flip]),
-        config.field_mm,
-        torch.tensor([width * mm_per_px], dtype=torch.float64),
-        torch.tensor([height * mm_per_px], dtype=torch.float64),
-    )[0].numpy()
+    # the same matrix as _theta (tested equal), in numpy: torch's per-call overhead on 2 x 3
+    # numbers costs more than the warp itself
+    a = math.radians(angle)
+    c, s = math.cos(a), math.sin(a)
+    f = -1.0 if flip else 1.0
+    half = config.field_mm / 2.0
+    m00, m01, m10, m11 = f * c, -f * s, s, c
+    sx, sy = 2.0 / (width * mm_per_px), 2.0 / (height * mm_per_px)
+    tx, ty = float(shift[0]), float(shift[1])
+    theta = np.array(
+        [
+            [sx * m00 * half, sx * m01 * half, -sx * (m00 * tx + m01 * ty)],
+            [sy * m10 * half, sy * m11 * half, -sy * (m10 * tx + m11 * ty)],
+        ]
+    )
     matrix = _pixel_matrix(theta, config.size, width, height)
     out = cv2.warpAffine(
         image,
