@@ -38,7 +38,7 @@ from dataset.manifest import (
 from dataset.versions import DatasetStore
 
 BLOCK = 512
-READ_SIZE = 1024 * 1024
+READ_SIZE = 4 * 1024 * 1024  # per thread hop of the streamed archive: fewer hops, more MB/s
 CARD_NAME = "DATASET_CARD.md"
 
 

@@ -26,11 +26,9 @@ from pathlib import Path
 import cv2
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-
-from dataset.public_layout import export_public  # noqa: E402
-from dataset.torch_datasets import ContrastivePairs, augment_on_device  # noqa: E402
-from dataset.versions import DatasetStore, create_version  # noqa: E402
+from dataset.public_layout import export_public
+from dataset.torch_datasets import ContrastivePairs, augment_on_device
+from dataset.versions import DatasetStore, create_version
 
 
 def make_data(root: Path, pairs: int) -> Path:
@@ -140,14 +138,14 @@ def run_device(data_dir: Path, device: str, batch: int = 512) -> dict[str, float
             start = time.perf_counter()
         with torch.autocast("cuda", dtype=torch.bfloat16):
             v, t = nets[0](x), nets[1](x)
-            logits = torch.nn.functional.normalize(v, dim=1) @ torch.nn.functional.normalize(
-                t, dim=1
-            ).T
+            logits = (
+                torch.nn.functional.normalize(v, dim=1) @ torch.nn.functional.normalize(t, dim=1).T
+            )
             loss = torch.nn.functional.cross_entropy(
                 logits.float(), torch.arange(batch, device=device)
             )
         opt.zero_grad()
-        loss.backward()
+        loss.backward()  # type: ignore[no-untyped-call]
         opt.step()
     torch.cuda.synchronize()
     train_rate = 5 * batch / (time.perf_counter() - start)
