@@ -126,6 +126,9 @@ class RunConfig(BaseModel):
     amp: bool = Field(True, description="mixed precision; only ever used on CUDA")
     progress: bool = Field(True, description="tqdm progress bars (rank 0)")
     log_every_steps: int = Field(10, ge=1)
+    threads: int = Field(
+        0, ge=0, description="torch intra-op threads per process; 0 keeps torch's default"
+    )
 
 
 class TrainingConfig(BaseModel):

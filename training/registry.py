@@ -394,7 +394,7 @@ class DirectorySource:
         if not root.is_dir():
             raise RegistryError(f"the registry directory {root} does not exist")
         self.registry = Registry(root)
-        self.description = str(root)
+        self.description = str(root.resolve())
 
     def listing(self) -> RegistryListing:
         return self.registry.listing()
@@ -415,7 +415,7 @@ def api_base(url: str) -> str:
 class HttpSource:
     def __init__(self, url: str, timeout_s: float = HTTP_TIMEOUT_S) -> None:
         self.base = api_base(url)
-        self.description = url
+        self.description = self.base  # one spelling per server, so one cache entry
         self.timeout_s = timeout_s
 
     def _open(self, path: str) -> BinaryIO:

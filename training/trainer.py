@@ -415,7 +415,9 @@ def fit(
             if global_step % run.state_every_steps == 0:
                 save()
             if max_steps is not None and global_step >= max_steps:
-                break
+                # a benchmark's cut: no validation, no state, the phase is not marked done
+                bar.close()
+                return PhaseResult({}, losses, global_step)
         bar.close()
         epoch_loss = running / max(count, 1)
         if count:
@@ -430,13 +432,11 @@ def fit(
         if isinstance(loss_module, ContrastiveLoss):
             summary["logit_scale"] = float(loss_module.scale())
         log.log(phase.name, epoch, global_step, "train", summary)
-        last = epoch >= optim.epochs or (max_steps is not None and global_step >= max_steps)
+        last = epoch >= optim.epochs
         if val_data is not None and (epoch % config.validation.every_epochs == 0 or last):
             metrics = _validate(phase, val_data, ctx)
             log.log(phase.name, epoch, global_step, "val", metrics)
         save()
-        if max_steps is not None and global_step >= max_steps:
-            break
     if val_data is not None and not metrics:
         metrics = _validate(phase, val_data, ctx)
     save(done=True, metrics=metrics)
@@ -545,6 +545,8 @@ def train_and_publish(
     ctx = ctx or init_distributed()
     try:
         torch.manual_seed(config.run.seed)
+        if config.run.threads:
+            torch.set_num_threads(config.run.threads)
         run_id = _run_identity(run_dir, config, ctx)
         log = MetricsLog(run_dir, enabled=ctx.is_main)
         try:

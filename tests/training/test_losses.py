@@ -1,0 +1,62 @@
+"""InfoNCE against values computed by hand."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from schemas.training import LossConfig
+from training.losses import ContrastiveLoss, info_nce
+
+# unit rows: V = identity, T = [[1, 0], [0.6, 0.8]] -> V T^T = [[1, 0.6], [0, 0.8]]
+V = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
+T = torch.tensor([[1.0, 0.0], [0.6, 0.8]])
+
+
+def ce(logits_row: list[float], target: int) -> float:
+    return -logits_row[target] + math.log(sum(math.exp(x) for x in logits_row))
+
+
+def test_one_sided_is_the_papers_cross_entropy_against_the_diagonal() -> None:
+    expected = (ce([1.0, 0.6], 0) + ce([0.0, 0.8], 1)) / 2
+    assert info_nce(V, T, 1.0, symmetric=False).item() == pytest.approx(expected, abs=1e-6)
+
+
+def test_symmetric_averages_both_directions() -> None:
+    rows = (ce([1.0, 0.6], 0) + ce([0.0, 0.8], 1)) / 2
+    cols = (ce([1.0, 0.0], 0) + ce([0.6, 0.8], 1)) / 2  # rows of (V T^T)^T
+    assert rows != pytest.approx(cols)  # the example tells the two variants apart
+    assert info_nce(V, T, 1.0, symmetric=True).item() == pytest.approx((rows + cols) / 2, 1e-6)
+
+
+def test_scale_multiplies_the_logits() -> None:
+    s = math.e
+    expected = (ce([s * 1.0, s * 0.6], 0) + ce([0.0, s * 0.8], 1)) / 2
+    assert info_nce(V, T, s, symmetric=False).item() == pytest.approx(expected, abs=1e-6)
+
+
+def test_identical_pairs_with_orthogonal_rows() -> None:
+    # each row: -log(e / (e + 1)) = log(1 + 1/e)
+    loss = info_nce(V, V, 1.0, symmetric=True)
+    assert loss.item() == pytest.approx(math.log(1 + math.exp(-1)), abs=1e-6)
+
+
+def test_default_config_is_symmetric_with_fixed_scale_e() -> None:
+    loss = ContrastiveLoss(LossConfig())
+    assert loss.symmetric
+    assert loss.scale().item() == pytest.approx(math.e, rel=1e-6)
+    assert not any(p.requires_grad for p in loss.parameters())
+    assert loss(V, T).item() == pytest.approx(info_nce(V, T, math.e, True).item(), abs=1e-6)
+
+
+def test_learnable_temperature_gets_a_gradient_and_is_clamped() -> None:
+    loss = ContrastiveLoss(LossConfig(learnable_temperature=True, temperature=0.5, max_scale=4))
+    (parameter,) = list(loss.parameters())
+    assert loss.scale().item() == pytest.approx(2.0)
+    loss(V, T).backward()
+    assert parameter.grad is not None and parameter.grad.abs().item() > 0
+    with torch.no_grad():
+        parameter.fill_(math.log(1000.0))
+    assert loss.scale().item() == pytest.approx(4.0)

@@ -1,0 +1,78 @@
+"""Rotation bins, the network's stem and head, and inference on constructed distributions."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+import torch
+from torch import nn
+
+from schemas.training import RotationConfig, angle_to_bin, bin_center
+from training.rotation import RotationNet, confidence, direction, predict, predict_from_probs
+
+N = 18
+W = 2 * math.pi / N
+
+
+def test_bins_are_centred_on_multiples_of_the_width() -> None:
+    assert angle_to_bin(0.0, N) == 0
+    assert angle_to_bin(-0.01, N) == 0  # just below zero is still bin 0, not bin 17
+    assert angle_to_bin(W * 0.49, N) == 0
+    assert angle_to_bin(W * 0.51, N) == 1
+    assert angle_to_bin(2 * math.pi - 0.01, N) == 0
+    assert angle_to_bin(math.pi, N) == 9
+    for k in range(N):
+        assert angle_to_bin(bin_center(k, N), N) == k
+
+
+def one_hot(k: int) -> torch.Tensor:
+    p = torch.zeros(N)
+    p[k] = 1.0
+    return p
+
+
+def test_one_hot_gives_the_centre_and_the_largest_confidence() -> None:
+    pred = predict_from_probs(one_hot(4))
+    assert pred.angle.item() == pytest.approx(4 * W, abs=1e-6)
+    assert pred.best_bin.item() == 4
+    uniform = torch.full((1, N), 1 / N)
+    assert confidence(uniform).item() == pytest.approx(0.0, abs=1e-9)
+    # population variance of a one-hot over N bins: (1/N)(1 - 1/N)
+    assert pred.confidence.item() == pytest.approx((1 / N) * (1 - 1 / N), rel=1e-5)
+    assert pred.confidence.item() > confidence(torch.softmax(torch.randn(1, N), -1)).item()
+
+
+def test_direction_is_weighted_by_the_best_bin_and_its_neighbours() -> None:
+    p = torch.zeros(N)
+    p[5], p[6], p[4], p[12] = 0.5, 0.3, 0.1, 0.1  # bin 12 is not a neighbour: ignored
+    angle, best = direction(p[None])
+    expected = (0.1 * 4 * W + 0.5 * 5 * W + 0.3 * 6 * W) / 0.9
+    assert best.item() == 5
+    assert angle.item() == pytest.approx(expected, abs=1e-6)
+
+
+def test_direction_wraps_across_zero() -> None:
+    p = torch.zeros(N)
+    p[0], p[N - 1], p[1] = 0.6, 0.4, 0.0
+    angle, _ = direction(p[None])
+    expected = -0.4 * W  # towards bin 17, i.e. just below 2 pi
+    assert angle.item() == pytest.approx(2 * math.pi + expected, abs=1e-5)
+
+
+def test_regnet_rotation_net_has_a_six_channel_stem_and_n_bins() -> None:
+    net = RotationNet(RotationConfig(), init_weights=False)
+    first = next(m for m in net.modules() if isinstance(m, nn.Conv2d))
+    assert first.in_channels == 6
+    head: Any = net.backbone.fc
+    assert head[-1].out_features == 18
+
+
+def test_tiny_rotation_net_predicts_a_distribution() -> None:
+    net = RotationNet(RotationConfig(backbone="tiny", bins=9), init_weights=False)
+    pred = predict(net, torch.rand(3, 1, 32, 32), torch.rand(3, 3, 32, 32))
+    assert pred.probs.shape == (3, 9)
+    assert torch.allclose(pred.probs.sum(-1), torch.ones(3))
+    assert ((pred.angle >= 0) & (pred.angle < 2 * math.pi)).all()
+    assert net.training  # predict() restores the mode it found

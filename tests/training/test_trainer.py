@@ -1,0 +1,146 @@
+"""The trainer on synthetic data with the small backbone: it learns, resumes exactly, publishes."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+from torch.utils.data import Dataset
+
+from tests.training.conftest import SIZE, tiny_config
+from training.data_contract import BatchContractError, PairSample
+from training.distributed import init_distributed
+from training.loader import load_checkpoint
+from training.metrics import chunked_retrieval
+from training.registry import Registry
+from training.synthetic import SyntheticPairs, SyntheticRotations
+from training.trainer import TrainingData, TrainingError, train_and_publish
+
+
+def test_loss_falls_and_retrieval_beats_chance_by_a_wide_margin(tmp_path: Path) -> None:
+    config = tiny_config(optim={"epochs": 6}, rotation={"optim": {"epochs": 2, "lr": 3e-3}})
+    data = TrainingData(
+        pairs_train=SyntheticPairs(512, SIZE, seed=0),
+        pairs_val=SyntheticPairs(128, SIZE, seed=1),  # other textures: held out
+        rotation_train=SyntheticRotations(256, 18, SIZE, seed=0),
+        rotation_val=SyntheticRotations(64, 18, SIZE, seed=1),
+        lineage={"version": "synthetic", "note": "synthetic"},
+    )
+    manifest = train_and_publish(config, data, tmp_path / "run", tmp_path / "registry")
+    assert manifest is not None and manifest.version == "v0001"
+    m = manifest.metrics
+    assert m["candidates"] == 32  # chance: top-1 1/32 = 3 %, top-5 5/32 = 16 %
+    assert m["train_loss_last_epoch"] < 0.75 * m["train_loss_first_epoch"]
+    for direction in ("v2t", "t2v"):
+        assert m[f"{direction}_top1"] >= 0.30, m
+        assert m[f"{direction}_top5"] >= 0.70, m
+    assert 0 <= m["rotation_within1"] <= 1
+    assert manifest.model.rotation_bins == 18 and "rotation" in manifest.networks
+
+    # the published networks reproduce the validation figures
+    loaded = load_checkpoint(tmp_path / "registry", "latest", tmp_path / "cache")
+    val = data.pairs_val
+    assert val is not None
+    items = [val[i] for i in range(len(val))]  # type: ignore[arg-type]
+    with torch.no_grad():
+        v = loaded.vision(torch.stack([i["vision"] for i in items]))
+        t = loaded.tactile(torch.stack([i["tactile"] for i in items]))
+    again = chunked_retrieval(v, t, 32)
+    assert again["v2t_top1"] == pytest.approx(m["v2t_top1"], abs=1e-6)
+
+    rows = list(csv.DictReader((tmp_path / "run" / "metrics.csv").open()))
+    assert {r["split"] for r in rows} == {"train", "val"}
+    assert {r["phase"] for r in rows} == {"contrastive", "rotation"}
+    assert json.loads((tmp_path / "run" / "published.json").read_text())["version"] == "v0001"
+
+
+class FailsOnce(Dataset[PairSample]):
+    """Raises at the n-th item fetched, like a process dying mid-epoch."""
+
+    def __init__(self, inner: SyntheticPairs, fail_at: int) -> None:
+        self.inner, self.fail_at, self.fetched = inner, fail_at, 0
+
+    def __len__(self) -> int:
+        return len(self.inner)
+
+    def __getitem__(self, index: int) -> PairSample:
+        self.fetched += 1
+        if self.fetched == self.fail_at:
+            raise RuntimeError("killed")
+        return self.inner[index]
+
+
+def _final_weights(run: Path) -> dict[str, torch.Tensor]:
+    from training.checkpoint_io import load_training_state
+
+    state = load_training_state(run / "contrastive")
+    assert state is not None
+    return {k: v for k, v in state[0].items() if k.startswith("model.")}
+
+
+def test_an_interrupted_run_resumes_to_the_same_weights(tmp_path: Path) -> None:
+    config = tiny_config(
+        optim={"epochs": 2, "batch_size": 32},
+        rotation={"enabled": False},
+        run={"state_every_steps": 1},
+    )
+    ctx = init_distributed()
+
+    def data(pairs: Dataset[Any]) -> TrainingData:
+        return TrainingData(pairs_train=pairs, pairs_val=SyntheticPairs(32, SIZE, seed=1))
+
+    straight = train_and_publish(
+        config, data(SyntheticPairs(128, SIZE)), tmp_path / "a", tmp_path / "reg-a", ctx=ctx
+    )
+    # 4 steps per epoch: die while fetching the 2nd epoch's second batch
+    with pytest.raises(RuntimeError, match="killed"):
+        train_and_publish(
+            config,
+            data(FailsOnce(SyntheticPairs(128, SIZE), 32 * 5 + 3)),
+            tmp_path / "b",
+            tmp_path / "reg-b",
+            ctx=ctx,
+        )
+    assert not Registry(tmp_path / "reg-b").versions()
+    state = json.loads((tmp_path / "b" / "contrastive" / "state.json").read_text())
+    assert (state["epoch"], state["step_in_epoch"], state["global_step"]) == (1, 1, 5)
+    resumed = train_and_publish(
+        config, data(SyntheticPairs(128, SIZE)), tmp_path / "b", tmp_path / "reg-b", ctx=ctx
+    )
+    assert straight is not None and resumed is not None
+    a, b = _final_weights(tmp_path / "a"), _final_weights(tmp_path / "b")
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a), "resumed weights differ from a straight run"
+    assert resumed.metrics["v2t_top1"] == straight.metrics["v2t_top1"]
+
+
+def test_a_batch_that_breaks_the_contract_fails_clearly(tmp_path: Path) -> None:
+    class ThreeChannelVision(Dataset[dict[str, torch.Tensor]]):
+        def __len__(self) -> int:
+            return 8
+
+        def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+            return {"vision": torch.rand(3, SIZE, SIZE), "tactile": torch.rand(3, SIZE, SIZE)}
+
+    config = tiny_config(rotation={"enabled": False})
+    with pytest.raises(BatchContractError, match=r"batch\['vision'\] must be \(B, 1, S, S\)"):
+        train_and_publish(
+            config, TrainingData(ThreeChannelVision()), tmp_path / "r", tmp_path / "reg"
+        )
+
+
+def test_resuming_with_another_config_is_refused(tmp_path: Path) -> None:
+    config = tiny_config(optim={"epochs": 1}, rotation={"enabled": False})
+    data = TrainingData(SyntheticPairs(64, SIZE))
+    train_and_publish(config, data, tmp_path / "run", tmp_path / "reg")
+    other = tiny_config(optim={"epochs": 2}, rotation={"enabled": False})
+    with pytest.raises(TrainingError, match="another training configuration"):
+        train_and_publish(other, data, tmp_path / "run", tmp_path / "reg")
+    # the same config again: everything is done, the same version comes back
+    again = train_and_publish(config, data, tmp_path / "run", tmp_path / "reg")
+    assert again is not None and again.version == "v0001"
+    assert Registry(tmp_path / "reg").versions() == ["v0001"]
