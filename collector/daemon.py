@@ -30,7 +30,7 @@ from collector.faults import DISK_LOW, REPEATED_SKIPS, FaultAdvice, advice_for
 from collector.grid import GridPoint, plan_round, round_seed
 from collector.notify import WebhookNotifier
 from collector.progress import RoundState, ShardIndex, load_index
-from collector.shards import ShardWriter, repair_unfinished
+from collector.shards import repair_unfinished
 from hardware.base import TactileFrame
 from hardware.errors import HardwareError
 from hardware.registry import Rig
@@ -43,20 +43,17 @@ from schemas.collector import (
     PromptKind,
     RoundProgress,
 )
+from schemas.shard_writer import ShardWriter, sample_payloads
 from schemas.shards import (
     SHARD_DIR,
     SHARD_SUFFIX,
-    TOPIC_CAMERA_IMAGE,
-    TOPIC_CAMERA_POSE,
-    TOPIC_TACTILE_IMAGE,
-    TOPIC_TACTILE_POSE,
     RigMetadata,
     RoundMetadata,
     SampleRecord,
     SkipRecord,
     shard_name,
 )
-from schemas.wire import pose_in_frame, raw_image
+from schemas.wire import raw_image
 
 COMMAND_POLL_S = 0.2
 RATE_WINDOW = 50  # acknowledged samples the rate is measured over
@@ -322,20 +319,7 @@ class CollectorDaemon:
             tactile_serial=capture.tactile.serial,
             quality=capture.quality,
         )
-        payloads = {
-            TOPIC_CAMERA_IMAGE: raw_image(
-                capture.camera.image, capture.camera.timestamp_ns, "camera"
-            ).SerializeToString(),
-            TOPIC_CAMERA_POSE: pose_in_frame(
-                capture.camera_pose, capture.camera.timestamp_ns, "workspace"
-            ).SerializeToString(),
-            TOPIC_TACTILE_IMAGE: raw_image(
-                capture.tactile.image, capture.tactile.timestamp_ns, "tactile"
-            ).SerializeToString(),
-            TOPIC_TACTILE_POSE: pose_in_frame(
-                capture.tactile_pose, capture.tactile.timestamp_ns, "workspace"
-            ).SerializeToString(),
-        }
+        payloads = sample_payloads(record, capture.camera.image, capture.tactile.image)
         writer.write_sample(record, payloads)  # acknowledged from here on
         self._consecutive_skips = 0
         round_state.done.add(point.index)

@@ -11,7 +11,7 @@ metadata records whose single key ``json`` holds the JSON of :class:`RigMetadata
 
 Files: ``shards/r{round:04d}_p{part:03d}.mcap`` when finished (immutable, indexed), and
 ``... .mcap.inprogress`` while being written; an ``.inprogress`` file found at start-up is
-repaired. See :mod:`collector.shards` for the writer and the repair.
+repaired. The writer is :mod:`schemas.shard_writer`, the repair :mod:`collector.shards`.
 """
 
 from __future__ import annotations

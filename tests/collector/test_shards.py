@@ -12,9 +12,10 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from collector.progress import load_index
-from collector.shards import ShardWriter, repair_unfinished
+from collector.shards import repair_unfinished
 from schemas.geometry import Pose
 from schemas.shard_scan import scan_shard
+from schemas.shard_writer import ShardWriter
 from schemas.shards import (
     INPROGRESS_SUFFIX,
     METADATA_CONTENTS,
