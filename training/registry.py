@@ -242,7 +242,7 @@ class Registry:
         if name not in draft.files:
             raise UploadError(f"{name!r} is not among the draft's files")
         directory = self.upload_dir(upload_id)
-        part = directory / f".{name}.part"
+        part = directory / f".{name}.{secrets.token_hex(4)}.part"  # concurrent PUTs never mix
         copy_verified(stream, part, draft.files[name], name, "the upload")
         os.replace(part, directory / name)
         return draft.files[name]
