@@ -71,6 +71,8 @@ def main() -> int:
                     "unreadable": report.unreadable,
                     "final_exit": report.final_exit,
                     "seconds": round(report.seconds, 1),
+                    "early_finish": report.early_finish,
+                    "target": target,
                     "ok": report.ok,
                 },
                 indent=2,
