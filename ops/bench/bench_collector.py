@@ -105,6 +105,19 @@ def bare_render_rate(pairs: int) -> float:
     return pairs / (time.perf_counter() - started)
 
 
+def machine() -> str:
+    model = next(
+        (
+            line.split(":", 1)[1].strip()
+            for line in Path("/proc/cpuinfo").read_text().splitlines()
+            if line.startswith("model name")
+        ),
+        "unknown CPU",
+    )
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    return f"{model}, {os.cpu_count()} cores, load average {load}"
+
+
 def summarise(timings: list[SampleTiming]) -> dict[str, float]:
     store = [t.store_s * 1e3 for t in timings]
     fsync = [t.fsync_s * 1e3 for t in timings]
@@ -144,6 +157,7 @@ def main() -> int:
 
     total_robot = sum(spent.values())
     result = {
+        "machine": machine(),
         "pairs": args.pairs,
         "software_overhead": {
             **{k: round(v, 3) for k, v in ours_stats.items() if "ms" in k},
@@ -178,6 +192,7 @@ def main() -> int:
         print(json.dumps(result, indent=2))
     else:
         so, rt, tp = result["software_overhead"], result["robot_time"], result["throughput"]
+        print(f"machine: {result['machine']}")
         print(
             f"software overhead per sample: median {so['store_median_ms']} ms, p99 "
             f"{so['store_p99_ms']} ms (fsync median {so['fsync_median_ms']} ms, p99 "
