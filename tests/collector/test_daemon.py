@@ -140,18 +140,18 @@ def read_samples(shard_dir: Path) -> list[tuple[SampleRecord, np.ndarray, np.nda
 def test_collects_rounds_with_auto_reset_into_readable_shards(
     tmp_path: Path, start_daemon: Callable[..., Running]
 ) -> None:
-    config = collector_config(tmp_path, target_pairs=40)
+    config = collector_config(tmp_path, target_pairs=50)
     running = start_daemon(config)
     assert running.join() == 0
     status = running.board.snapshot()
-    assert status.state == CollectorState.DONE and status.acknowledged == 40
+    assert status.state == CollectorState.DONE and status.acknowledged == 50
 
     shard_dir = config.data_dir / SHARD_DIR
     assert not list(shard_dir.glob(f"*{INPROGRESS_SUFFIX}"))
     samples = read_samples(shard_dir)
-    assert len(samples) == 40
-    assert len({r.sample_id for r, _, _ in samples}) == 40
-    assert {r.round for r, _, _ in samples} == {0, 1, 2}  # 16 points a round
+    assert len(samples) == 50
+    assert len({r.sample_id for r, _, _ in samples}) == 50
+    assert {r.round for r, _, _ in samples} == {0, 1, 2, 3}  # 16 points a round
     rig = running.rig.config
     for record, camera, tactile in samples:
         assert camera.shape == (256, 256) and camera.dtype == np.uint8
