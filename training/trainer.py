@@ -376,6 +376,10 @@ def fit(
         for module in [*phase.networks.values(), *phase.extras.values()]:
             module.train()
         sampler.set_epoch(epoch, start_step)
+        # new augmentations each epoch for datasets that draw them per (seed, epoch, index)
+        set_data_epoch = getattr(train_data, "set_epoch", None)
+        if callable(set_data_epoch):
+            set_data_epoch(epoch)
         bar = tqdm(
             loader,
             total=steps_per_epoch,
