@@ -20,6 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from schemas.collector import CollectorConfig
 from schemas.errors import ConfigError
 from schemas.rig import RigConfig
+from schemas.training import TrainingConfig
 
 ENV_PREFIX = "SSVTP_"
 M = TypeVar("M", bound=BaseModel)
@@ -118,3 +119,4 @@ class Settings(BaseModel):
 
     rig: RigConfig = Field(default_factory=RigConfig)
     collector: CollectorConfig = Field(default_factory=CollectorConfig)
+    training: TrainingConfig = Field(default_factory=TrainingConfig)

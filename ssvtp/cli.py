@@ -19,6 +19,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "ssvtp.commands.collect",
     "ssvtp.commands.sim",
     "ssvtp.commands.dataset",
+    "ssvtp.commands.train",
     "ssvtp.commands.serve",
     "ssvtp.commands.checkpoints",
 )
