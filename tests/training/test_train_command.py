@@ -1,0 +1,312 @@
+"""``ssvtp train`` on real shards made by the sim collector: once, ``--watch``, the regression
+rule, and one-line errors. The small backbone at 32 x 32, one or two epochs."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from collector.board import StatusBoard
+from collector.daemon import CollectorDaemon, initial_status
+from hardware.registry import make_rig
+from schemas.collector import CollectorConfig, GridConfig
+from schemas.config import Settings, load_config
+from schemas.rig import RigConfig
+from schemas.shards import SHARD_DIR
+from ssvtp.cli import main
+from tests.training.conftest import REPO, subprocess_env
+from training.gate import decide, score
+from training.registry import Registry
+from training.runs import RunResult
+from training.watch import ShardScanner, WatchOptions, new_samples, watch
+
+PAIRS = 48  # three rounds of 16: two train, one held out
+PER_SHARD = 8
+
+TINY_TOML = """
+[training.encoder]
+backbone = "tiny"
+input_size = 32
+[training.optim]
+lr = 0.003
+epochs = 2
+batch_size = 16
+[training.rotation]
+backbone = "tiny"
+[training.rotation.optim]
+lr = 0.003
+epochs = 1
+batch_size = 16
+[training.validation]
+candidates = 16
+[training.run]
+progress = false
+threads = 1
+"""
+
+
+def collect(data_dir: Path, pairs: int) -> None:
+    """Run the collector up to ``pairs`` acknowledged pairs (it resumes from what is there)."""
+    config = CollectorConfig(
+        data_dir=data_dir,
+        target_pairs=pairs,
+        seed=5,
+        auto_reset=True,
+        samples_per_shard=PER_SHARD,
+        grid=GridConfig(region=(0.0, 0.13, 0.0, 0.13)),  # 16 points a round
+        min_free_bytes=0,
+    )
+    rig = make_rig(RigConfig())
+    board = StatusBoard(status=initial_status(config, rig))
+    assert CollectorDaemon(config, rig, board).run() == 0
+
+
+@pytest.fixture(scope="session")
+def collected(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Read-only: tests work on copies (``data``)."""
+    data_dir = tmp_path_factory.mktemp("train-collected") / "data"
+    collect(data_dir, PAIRS)
+    return data_dir
+
+
+@pytest.fixture
+def data(collected: Path, tmp_path: Path) -> Path:
+    target = tmp_path / "data"
+    shutil.copytree(collected, target)
+    return target
+
+
+@pytest.fixture
+def tiny_toml(tmp_path: Path) -> Path:
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY_TOML)
+    return path
+
+
+def finished_shards(data_dir: Path) -> dict[str, str]:
+    return {
+        f"{SHARD_DIR}/{p.name}": hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted((data_dir / SHARD_DIR).glob("*.mcap"))
+    }
+
+
+def add_inprogress_shard(data_dir: Path) -> Path:
+    """A shard being written: the first half of a real one, under the collector's name."""
+    source = sorted((data_dir / SHARD_DIR).glob("*.mcap"))[0]
+    target = data_dir / SHARD_DIR / "r0009_p000.mcap.inprogress"
+    target.write_bytes(source.read_bytes()[: source.stat().st_size // 2])
+    return target
+
+
+def test_train_once_publishes_the_finished_shards_with_their_sha256_and_metrics(
+    data: Path, tiny_toml: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    partial = add_inprogress_shard(data)
+    expected = finished_shards(data)
+    registry = tmp_path / "registry"
+    argv = ["train", "--data", str(data), "--registry", str(registry), "--config", str(tiny_toml)]
+    assert main([*argv, "--json"]) == 0
+    manifest = json.loads(capsys.readouterr().out)
+    assert manifest["version"] == "v0001" and manifest["parent_version"] is None
+    lineage = manifest["dataset"]
+    assert {s["path"]: s["sha256"] for s in lineage["shards"]} == expected
+    assert not any(partial.name in s["path"] for s in lineage["shards"])
+    assert lineage["samples"] == PAIRS
+    dataset = json.loads((data / "datasets" / lineage["version"] / "manifest.json").read_text())
+    assert dataset["splits"]["test"] and dataset["splits"]["train"]  # held out by round
+    metrics = manifest["metrics"]
+    for key in ("v2t_top1", "t2v_top1", "v2t_top5", "t2v_top5", "rotation_within1"):
+        assert 0.0 <= metrics[key] <= 1.0
+    assert metrics["retrieval_top1_mean"] == pytest.approx(score(metrics))
+    assert manifest["model"]["backbone"] == "tiny"
+    assert Registry(registry).latest() == "v0001"
+
+    # the same data again: the run is found done and nothing new is published
+    assert main(argv) == 0
+    assert "published v0001" in capsys.readouterr().out
+    assert Registry(registry).versions() == ["v0001"]
+
+
+def test_the_watch_scanner_ignores_a_shard_being_written(data: Path) -> None:
+    add_inprogress_shard(data)
+    shards = ShardScanner(data).scan()
+    assert {f"{SHARD_DIR}/{s.name}": s.sha256 for s in shards} == finished_shards(data)
+    assert new_samples(shards, set()) == PAIRS
+    assert new_samples(shards, {s.sha256 for s in shards[:2]}) == PAIRS - 2 * PER_SHARD
+
+
+def _wait_for(predicate: Callable[[], bool], what: str, proc: subprocess.Popen[str]) -> None:
+    deadline = time.monotonic() + 60
+    while not predicate():
+        if proc.poll() is not None:
+            raise AssertionError(f"the watcher ended ({proc.returncode}) before {what}")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.1)
+
+
+def test_watch_publishes_after_new_shards_land_and_not_while_nothing_changes(
+    data: Path, tiny_toml: Path, tmp_path: Path
+) -> None:
+    registry = Registry(tmp_path / "registry")
+    interval = 0.3
+    # tolerance 1: this test is about when the watcher trains; the rule has its own test
+    command = [
+        sys.executable,
+        "-m",
+        "ssvtp.cli",
+        "train",
+        "--data",
+        str(data),
+        "--registry",
+        str(registry.root),
+        "--config",
+        str(tiny_toml),
+        "--watch",
+        "--watch-min-new",
+        "16",
+        "--watch-interval-s",
+        str(interval),
+        "--watch-tolerance",
+        "1",
+    ]
+    log = (tmp_path / "watch.log").open("w+")
+    proc = subprocess.Popen(
+        command, cwd=REPO, env=subprocess_env(), stdout=log, stderr=subprocess.STDOUT, text=True
+    )
+    try:
+        _wait_for(lambda: registry.latest() == "v0001", "the first version", proc)
+        time.sleep(6 * interval)  # nothing changes: nothing is trained or published
+        assert registry.versions() == ["v0001"]
+
+        before = set(finished_shards(data))
+        collect(data, PAIRS + 16)  # one more round, written while the watcher polls
+        _wait_for(lambda: registry.latest() == "v0002", "the second version", proc)
+        second = registry.manifest("v0002")
+        assert second.parent_version == "v0001"
+        shards = {s.path: s.sha256 for s in second.dataset.shards}
+        assert shards == finished_shards(data) and set(shards) > before
+        assert second.dataset.samples == PAIRS + 16
+        assert "parent_retrieval_top1_mean" in second.metrics
+
+        time.sleep(6 * interval)
+        assert registry.versions() == ["v0001", "v0002"]
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 0  # a clean stop between polls
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    log.seek(0)
+    text = log.read()
+    assert "waiting: 0 new acknowledged samples beyond v0001" in text
+    assert "published v0002" in text and "stopped" in text
+    assert "Traceback" not in text
+
+
+def test_watch_declines_a_regressed_candidate_once_and_does_not_retrain_it(
+    data: Path, tiny_toml: Path, tmp_path: Path
+) -> None:
+    config = load_config(Settings, tiny_toml).training
+    registry = Registry(tmp_path / "registry")
+    # tolerance -1: a candidate would have to beat its parent by 1.0 in top-1, which it cannot
+    options = WatchOptions(
+        data_dir=data,
+        registry=registry.root,
+        runs_root=tmp_path / "runs",
+        cache=tmp_path / "cache",
+        min_new=16,
+        interval_s=0.2,
+        tolerance=-1.0,
+    )
+    lines: list[str] = []
+    results: list[RunResult] = []
+
+    def log(text: str, result: RunResult | None) -> None:
+        lines.append(text)
+        if result is not None:
+            results.append(result)
+
+    stop = threading.Event()
+    thread = threading.Thread(target=watch, args=(config, options, stop, log), daemon=True)
+    thread.start()
+    try:
+        deadline = time.monotonic() + 60
+        while len(results) < 1 and time.monotonic() < deadline and thread.is_alive():
+            time.sleep(0.05)
+        assert registry.versions() == ["v0001"]  # the first version has no parent to regress from
+        collect(data, PAIRS + 16)
+        while len(results) < 2 and time.monotonic() < deadline and thread.is_alive():
+            time.sleep(0.05)
+        assert len(results) == 2, lines
+        declined = results[1]
+        assert declined.published is None and not declined.decision.publish
+        assert "regressed" in declined.decision.reason and declined.decision.parent is not None
+        time.sleep(1.5)  # several polls: the same data is not trained again
+        assert sum("training from" in line for line in lines) == 2, lines
+        assert registry.versions() == ["v0001"]
+    finally:
+        stop.set()
+        thread.join(30)
+    assert not thread.is_alive()
+    assert any(line.startswith("not published: regressed") for line in lines)
+
+
+def test_the_regression_rule_compares_mean_top1_of_both_directions() -> None:
+    parent = {"v2t_top1": 0.40, "t2v_top1": 0.30}  # score 0.35
+    first = decide(None, parent, 0.02)
+    assert first.publish and first.parent is None
+    assert decide(parent, {"v2t_top1": 0.40, "t2v_top1": 0.30}, 0.0).publish  # equal: publish
+    assert decide(parent, {"v2t_top1": 0.30, "t2v_top1": 0.40}, 0.0).publish  # same mean
+    assert decide(parent, {"v2t_top1": 0.36, "t2v_top1": 0.30}, 0.02).publish  # 0.33 within
+    worse = decide(parent, {"v2t_top1": 0.34, "t2v_top1": 0.30}, 0.02)  # 0.32 < 0.33
+    assert not worse.publish and "regressed" in worse.reason
+    assert worse.parent == pytest.approx(0.35) and worse.candidate == pytest.approx(0.32)
+    # one direction much better does not hide the other collapsing
+    assert not decide(parent, {"v2t_top1": 0.60, "t2v_top1": 0.0}, 0.02).publish
+    with pytest.raises(KeyError):
+        decide(parent, {"v2t_top1": 0.5}, 0.02)
+
+
+@pytest.mark.parametrize(
+    ("case", "needle"),
+    [
+        ("backbone", "unknown backbone"),
+        ("missing", "does not exist"),
+        ("empty", "no finished shards"),
+        ("registry-file", "is a file"),
+        ("registry-scheme", "http(s) URL"),
+        ("min-new", "--watch-min-new"),
+    ],
+)
+def test_user_mistakes_are_one_line(
+    case: str, needle: str, tmp_path: Path, tiny_toml: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data, registry = tmp_path / "data", str(tmp_path / "registry")
+    (data / SHARD_DIR).mkdir(parents=True)
+    extra: list[str] = []
+    if case == "backbone":
+        extra = ["--backbone", "resnet9000"]
+    elif case == "missing":
+        data = tmp_path / "nowhere"
+    elif case == "registry-file":
+        (tmp_path / "registry").write_text("not a registry")
+    elif case == "registry-scheme":
+        registry = "ftp://example.org/registry"
+    elif case == "min-new":
+        extra = ["--watch", "--watch-min-new", "0"]
+    argv = ["train", "--data", str(data), "--registry", registry, "--config", str(tiny_toml)]
+    assert main([*argv, *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("ssvtp: error:") and needle in err, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
