@@ -75,6 +75,7 @@ class WatchOptions:
     tolerance: float
     token: str | None = None
     progress: bool = False
+    test_fraction: float = 0.1
 
 
 Log = Callable[[str, RunResult | None], None]
@@ -114,7 +115,9 @@ def watch(
         log(f"{count} new acknowledged samples: training from {base}", None)
         busy.set()
         try:
-            manifest = dataset_version(options.data_dir, progress=options.progress)
+            manifest = dataset_version(
+                options.data_dir, test_fraction=options.test_fraction, progress=options.progress
+            )
             built = build_training_data(config, options.data_dir, manifest)
             try:
                 parent = None

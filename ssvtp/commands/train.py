@@ -40,7 +40,8 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "train",
         help="train on the shards and publish a checkpoint version (--watch: as data grows)",
-        description=__doc__.split("\n\n")[0] if __doc__ else None,
+        description="Train on the collected shards and publish a checkpoint version; --watch: "
+        "publish the next one from the latest as new shards land.",
     )
     p.add_argument("--data", type=Path, default=Path("data"), help="data directory")
     p.add_argument("--registry", required=True, help="registry directory or http(s) URL")
@@ -206,6 +207,7 @@ def _watch(
         tolerance=tolerance,
         token=token,
         progress=progress,
+        test_fraction=args.test_fraction,
     )
     stop, busy = threading.Event(), threading.Event()
 
