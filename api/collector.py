@@ -67,7 +67,7 @@ class Accepted(BaseModel):
     command: str
 
 
-def get_board(request: Request) -> StatusBoard:
+async def get_board(request: Request) -> StatusBoard:
     board: StatusBoard | None = request.app.state.board
     if board is None:  # the router is only mounted with a board; this guards misuse
         raise HTTPException(503, "no collector is running in this server")
@@ -92,8 +92,9 @@ router = APIRouter(prefix="/collector", tags=["collector"])
 
 
 @router.get("/status", response_model=CollectorStatus)
-def status(board: Board) -> CollectorStatus:
-    return board.snapshot()
+async def status(board: Board) -> Response:
+    # async (no thread-pool hop) and pre-serialized: phones polling this must not slow the loop
+    return Response(content=board.snapshot_json(), media_type="application/json")
 
 
 @router.get("/events", response_model=list[CollectorEvent], responses=ERROR_RESPONSES)

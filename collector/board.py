@@ -59,6 +59,7 @@ class StatusBoard:
     _commands: queue.Queue[Command] = field(default_factory=queue.Queue)
     _thumbnails: Thumbnails = field(default_factory=Thumbnails)
     _coverage: Coverage | None = None
+    _status_json: bytes | None = None
 
     def __post_init__(self) -> None:
         self._events = deque(maxlen=self.max_events)
@@ -68,6 +69,7 @@ class StatusBoard:
     def publish(self, **changes: Any) -> CollectorStatus:
         with self._lock:
             self.status = self.status.model_copy(update={**changes, "updated_unix": time.time()})
+            self._status_json = None
             return self.status
 
     def event(self, kind: str, message: str, **data: Any) -> CollectorEvent:
@@ -102,6 +104,13 @@ class StatusBoard:
     def snapshot(self) -> CollectorStatus:
         with self._lock:
             return self.status
+
+    def snapshot_json(self) -> bytes:
+        """The status as JSON, serialized once per change however many clients poll it."""
+        with self._lock:
+            if self._status_json is None:
+                self._status_json = self.status.model_dump_json().encode()
+            return self._status_json
 
     def events_since(self, seq: int, limit: int = 200) -> list[CollectorEvent]:
         with self._lock:
