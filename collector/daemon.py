@@ -43,6 +43,7 @@ from schemas.collector import (
     PromptKind,
     RoundProgress,
 )
+from schemas.errors import ConfigError
 from schemas.shard_writer import ShardWriter, sample_payloads
 from schemas.shards import (
     SHARD_DIR,
@@ -201,8 +202,12 @@ class CollectorDaemon:
 
     def _reset_surface(self, round_index: int, seed: int) -> str:
         resetter = self.rig.capabilities.resetter
-        if self.config.auto_reset and resetter is not None:
-            return resetter.lay_out_new_surface(seed)
+        if self.config.auto_reset:
+            if resetter is not None:
+                return resetter.lay_out_new_surface(seed)
+            self.board.event(
+                "info", "this rig cannot reset its surface itself: asking the operator"
+            )
         first = round_index == 0
         prompt = self._prompt(
             PromptKind.RESET_SURFACE,
@@ -226,8 +231,9 @@ class CollectorDaemon:
         self._round = round_state
         self._plan = plan_round(self.config.grid, round_state.meta.seed)
         if len(self._plan) != round_state.meta.grid_points:
-            raise HardwareError(
-                "the grid configuration changed since this round started "
+            raise ConfigError(
+                "the grid configuration changed since this round started; restore it to finish "
+                "the round "
                 f"({len(self._plan)} points now, {round_state.meta.grid_points} recorded)"
             )
         self._set_state(CollectorState.COLLECTING)

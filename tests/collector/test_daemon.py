@@ -26,6 +26,7 @@ from schemas.collector import (
     PromptConfirmation,
     PromptKind,
 )
+from schemas.errors import ConfigError
 from schemas.rig import RigConfig
 from schemas.shard_scan import metadata_json
 from schemas.shards import (
@@ -334,3 +335,18 @@ def test_point_after_point_skipped_faults_the_rig(
     running.wait(lambda: running.board.snapshot().skipped >= 6)
     running.daemon.request_stop()
     assert running.join() == 0
+
+
+def test_changed_grid_mid_round_is_a_clear_config_error(
+    tmp_path: Path, start_daemon: Callable[..., Running]
+) -> None:
+    config = collector_config(tmp_path, target_pairs=1000)
+    first = start_daemon(config)
+    first.wait(lambda: first.board.snapshot().acknowledged >= 2)
+    first.daemon.request_stop()
+    first.join()
+    changed = config.model_copy(update={"grid": GridConfig(region=REGION, spacing_m=0.03)})
+    daemon = CollectorDaemon(changed, make_rig(RigConfig()))
+    with pytest.raises(ConfigError, match="grid configuration changed"):
+        daemon.run()
+    assert load_index(config.data_dir / SHARD_DIR).acknowledged >= 2  # nothing lost
