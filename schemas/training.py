@@ -97,6 +97,13 @@ class OptimConfig(BaseModel):
     epochs: int = Field(100, ge=0)
 
 
+class RotationOptimConfig(OptimConfig):
+    """The rotation network's optimiser: the paper's batch of 32. A class of its own so that a
+    partial ``[training.rotation.optim]`` table keeps this default instead of the encoders' 512."""
+
+    batch_size: int = Field(32, ge=2, description="global batch, split over DDP ranks")
+
+
 class RotationConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -105,7 +112,7 @@ class RotationConfig(BaseModel):
     bins: int = Field(18, ge=2, le=360, description="N_b (paper: 18, code: 9)")
     hidden: int = Field(256, ge=8, description="width of the MLP head")
     pretrained_weights: Path | None = None
-    optim: OptimConfig = Field(default_factory=lambda: OptimConfig(batch_size=32))
+    optim: RotationOptimConfig = Field(default_factory=RotationOptimConfig)
 
 
 class ValidationConfig(BaseModel):

@@ -51,3 +51,14 @@ def test_bad_values_read_like_sentences(tmp_path: Path, text: str, expected: str
 def test_missing_file_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="does not exist"):
         load_config(Settings, tmp_path / "nope.toml", environ={})
+
+
+def test_partial_rotation_optim_table_keeps_the_rotation_batch(tmp_path: Path) -> None:
+    from schemas.training import TrainingConfig
+
+    path = tmp_path / "t.toml"
+    path.write_text("[rotation.optim]\nepochs = 20\n")
+    config = load_config(TrainingConfig, path, environ={})
+    assert config.rotation.optim.epochs == 20
+    assert config.rotation.optim.batch_size == 32  # the rotation default, not the encoders' 512
+    assert config.optim.batch_size == 512
