@@ -12,7 +12,7 @@ from schemas.shards import SHARD_DIR
 from tests.collector.conftest import small_config_text
 
 KILLS = 20
-TARGET = 400
+TARGET = 1000  # well above what 20 short runs collect, so every kill lands mid-run
 
 
 @pytest.mark.slow
