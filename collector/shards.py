@@ -9,8 +9,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from schemas.files import fsync_dir
 from schemas.shard_scan import ShardScan, scan_shard
-from schemas.shard_writer import ShardWriter, fsync_dir
+from schemas.shard_writer import ShardWriter
 from schemas.shards import INPROGRESS_SUFFIX, SHARD_SUFFIX
 
 

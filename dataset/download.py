@@ -33,11 +33,11 @@ from dataset.manifest import (
     MANIFEST_NAME,
     Manifest,
     ShardEntry,
-    atomic_write,
     manifest_bytes,
     parse_manifest,
     sha256_file,
 )
+from schemas.files import atomic_write_bytes
 
 API_PREFIX = "/api/v1"
 READ_SIZE = 1024 * 1024
@@ -227,7 +227,9 @@ def download_version(
                 bar.update(result.resumed_from if not result.skipped else entry.bytes)
             results.append(result)
         bar.close()
-    atomic_write(data_dir / DATASETS_DIR / manifest.id / MANIFEST_NAME, manifest_bytes(manifest))
+    atomic_write_bytes(
+        data_dir / DATASETS_DIR / manifest.id / MANIFEST_NAME, manifest_bytes(manifest)
+    )
     return DownloadReport(
         version=manifest.id,
         url=f"{base}{API_PREFIX}/datasets/{manifest.id}",

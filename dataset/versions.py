@@ -22,7 +22,6 @@ from dataset.manifest import (
     VERSION_ID,
     Manifest,
     ShardEntry,
-    atomic_write,
     manifest_bytes,
     parse_manifest,
     sha256_file,
@@ -38,6 +37,7 @@ from dataset.reader import (
 )
 from dataset.splits import split_rounds
 from dataset.stats import compute_statistics
+from schemas.files import atomic_write_bytes
 from schemas.shard_scan import scan_shard
 from schemas.shards import SHARD_SUFFIX, TOPIC_CAMERA_IMAGE, TOPIC_TACTILE_IMAGE, SampleRecord
 
@@ -218,7 +218,7 @@ def create_version(
     path = store.manifest_path(vid)
     if path.exists():
         return store.load(vid), False
-    atomic_write(path, manifest_bytes(manifest))
+    atomic_write_bytes(path, manifest_bytes(manifest))
     return manifest, True
 
 

@@ -24,6 +24,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
+from schemas.files import fsync_dir
 from schemas.shards import (
     FRAME_CAMERA,
     FRAME_TACTILE,
@@ -66,15 +67,6 @@ _JSON_TOPICS: dict[str, type[SampleRecord] | type[SkipRecord]] = {
     TOPIC_SAMPLE: SampleRecord,
     TOPIC_SKIP: SkipRecord,
 }
-
-
-def fsync_dir(directory: Path) -> None:
-    """Make a rename or a new file in ``directory`` durable."""
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def sample_payloads(

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import secrets
 import struct
 from collections.abc import Mapping
 from pathlib import Path
@@ -26,6 +24,7 @@ import safetensors.torch
 import torch
 
 from schemas.errors import SsvtpError
+from schemas.files import atomic_write_bytes
 
 MAX_HEADER_BYTES = 100 * 1024 * 1024  # the safetensors library's own bound
 STATE_JSON = "state.json"
@@ -55,31 +54,6 @@ def sha256_stream(stream: BinaryIO) -> tuple[str, int]:
 def sha256_file(path: Path) -> tuple[str, int]:
     with path.open("rb") as stream:
         return sha256_stream(stream)
-
-
-def fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def temp_name(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = temp_name(path)
-    try:
-        with tmp.open("wb") as stream:
-            stream.write(data)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    fsync_dir(path.parent)
 
 
 def atomic_write_json(path: Path, value: Any) -> None:

@@ -53,6 +53,7 @@ from pydantic import ValidationError
 
 from schemas.config import describe_validation_error
 from schemas.errors import SsvtpError
+from schemas.files import atomic_write_bytes, fsync_dir
 from schemas.training import (
     FILE_NAME_PATTERN,
     VERSION_PATTERN,
@@ -64,9 +65,7 @@ from schemas.training import (
 )
 from training.checkpoint_io import (
     CHUNK,
-    atomic_write_bytes,
     check_safetensors_header,
-    fsync_dir,
     save_tensors,
     sha256_file,
 )
