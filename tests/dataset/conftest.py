@@ -8,31 +8,15 @@ from pathlib import Path
 
 import pytest
 
-from collector.board import StatusBoard
-from collector.daemon import CollectorDaemon, initial_status
 from dataset.manifest import Manifest
 from dataset.versions import DatasetStore, create_version
-from hardware.registry import make_rig
-from schemas.collector import CollectorConfig, GridConfig
-from schemas.rig import RigConfig
+from tests.sim_data import collect_sim_shards
 
 PAIRS = 40
 
 
 def collect(data_dir: Path, pairs: int = PAIRS, per_shard: int = 10) -> Path:
-    config = CollectorConfig(
-        data_dir=data_dir,
-        target_pairs=pairs,
-        seed=5,
-        auto_reset=True,
-        samples_per_shard=per_shard,
-        grid=GridConfig(region=(0.0, 0.13, 0.0, 0.13)),  # 16 points a round
-        min_free_bytes=0,
-    )
-    rig = make_rig(RigConfig())
-    board = StatusBoard(status=initial_status(config, rig))
-    assert CollectorDaemon(config, rig, board).run() == 0
-    return data_dir
+    return collect_sim_shards(data_dir, pairs, per_shard)
 
 
 @pytest.fixture(scope="session")

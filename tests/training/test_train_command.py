@@ -16,14 +16,10 @@ from pathlib import Path
 
 import pytest
 
-from collector.board import StatusBoard
-from collector.daemon import CollectorDaemon, initial_status
-from hardware.registry import make_rig
-from schemas.collector import CollectorConfig, GridConfig
 from schemas.config import Settings, load_config
-from schemas.rig import RigConfig
 from schemas.shards import SHARD_DIR
 from ssvtp.cli import main
+from tests.sim_data import collect_sim_shards
 from tests.training.conftest import REPO, subprocess_env
 from training.gate import decide, score
 from training.registry import Registry
@@ -57,18 +53,7 @@ threads = 1
 
 def collect(data_dir: Path, pairs: int) -> None:
     """Run the collector up to ``pairs`` acknowledged pairs (it resumes from what is there)."""
-    config = CollectorConfig(
-        data_dir=data_dir,
-        target_pairs=pairs,
-        seed=5,
-        auto_reset=True,
-        samples_per_shard=PER_SHARD,
-        grid=GridConfig(region=(0.0, 0.13, 0.0, 0.13)),  # 16 points a round
-        min_free_bytes=0,
-    )
-    rig = make_rig(RigConfig())
-    board = StatusBoard(status=initial_status(config, rig))
-    assert CollectorDaemon(config, rig, board).run() == 0
+    collect_sim_shards(data_dir, pairs, PER_SHARD)
 
 
 @pytest.fixture(scope="session")
