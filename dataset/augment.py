@@ -396,6 +396,24 @@ def _warp_numpy(
     return np.asarray(out, dtype=np.uint8)
 
 
+def view(
+    image: U8,
+    mm_per_px: float,
+    config: AugmentConfig,
+    angle_deg: float = 0.0,
+    shift_mm: tuple[float, float] = (0.0, 0.0),
+    flip: bool = False,
+) -> U8:
+    """One image as the encoders see it: prescaled, then the central ``field_mm`` square (camera)
+    or the sensor padded to it (tactile), turned by ``angle_deg`` and shifted, ``size`` pixels.
+
+    What task runners use at inference: the training geometry without random draws.
+    """
+    scaled, scaled_mm = prescale(image, mm_per_px, config)
+    shift = np.asarray(shift_mm, dtype=np.float32)
+    return _warp_numpy(scaled, scaled_mm, angle_deg, shift, flip, config)
+
+
 _GRAY_W = np.array(_GRAY, dtype=np.float32)
 
 
