@@ -15,6 +15,7 @@ import numpy.typing as npt
 import torch
 
 from dataset.augment import AugmentConfig, view
+from tasks.errors import TaskError
 from training.loader import LoadedCheckpoint, load_checkpoint
 from training.rotation import RotationPrediction, predict_from_logits
 
@@ -22,7 +23,7 @@ U8 = npt.NDArray[np.uint8]
 F32 = npt.NDArray[np.float32]
 
 
-class PerceptionError(RuntimeError):
+class PerceptionError(TaskError):
     """A checkpoint that cannot do what a task asks (no rotation network, for one)."""
 
 

@@ -1,0 +1,33 @@
+"""The rig a task runs on: the configured rig, with the sim's scene set to a task preset.
+
+A real rig ignores the scene (the operator lays out the garment); on the sim the preset and seed
+choose the layout, and seeds for evaluation come from a range the collector never draws.
+"""
+
+from __future__ import annotations
+
+from hardware.registry import Rig, make_rig
+from schemas.rig import RigConfig
+from schemas.sim import SCENE_PRESETS, SceneConfig
+from tasks.errors import TaskError
+
+# The collector seeds rounds from its --seed upwards (small numbers); evaluation scenes start
+# here, so no evaluation layout is ever a training layout.
+EVAL_SEED_BASE = 1_000_000
+
+
+def scene_rig_config(preset: str, seed: int, base: RigConfig | None = None) -> RigConfig:
+    """``base`` (default: the sim rig) with its sim scene set to ``preset`` at ``seed``."""
+    if preset not in SCENE_PRESETS:
+        raise TaskError(f"unknown scene preset {preset!r}; known: {', '.join(SCENE_PRESETS)}")
+    if seed < 0:
+        raise TaskError(f"seed must be >= 0, got {seed}")
+    base = base or RigConfig()
+    scene = SceneConfig(preset=preset, seed=seed)
+    sim = base.sim.model_copy(update={"scene": scene, "round_seed": seed})
+    return base.model_copy(update={"sim": sim})
+
+
+def make_scene_rig(preset: str, seed: int, base: RigConfig | None = None) -> Rig:
+    """A (not yet connected) rig for one task run."""
+    return make_rig(scene_rig_config(preset, seed, base))
