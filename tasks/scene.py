@@ -11,8 +11,8 @@ from schemas.rig import RigConfig
 from schemas.sim import SCENE_PRESETS, SceneConfig
 from tasks.errors import TaskError
 
-# The collector seeds rounds from its --seed upwards (small numbers); evaluation scenes start
-# here, so no evaluation layout is ever a training layout.
+# The collector only lays out "random" surfaces, so a task preset's layout is never a training
+# layout whatever its seed; evaluation seeds still come from their own range, for reports.
 EVAL_SEED_BASE = 1_000_000
 
 
