@@ -434,7 +434,7 @@ def fit(
         }
         loss_module = phase.extras.get("loss")
         if isinstance(loss_module, ContrastiveLoss):
-            summary["logit_scale"] = float(loss_module.scale())
+            summary["logit_scale"] = float(loss_module.scale().detach())
         log.log(phase.name, epoch, global_step, "train", summary)
         last = epoch >= optim.epochs
         if val_data is not None and (epoch % config.validation.every_epochs == 0 or last):
