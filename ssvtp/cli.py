@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "ssvtp.commands.train",
     "ssvtp.commands.serve",
     "ssvtp.commands.checkpoints",
+    "ssvtp.commands.task",
 )
 
 
