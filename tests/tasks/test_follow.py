@@ -1,0 +1,55 @@
+"""Edge following on the real sim rig: the ellipse baseline follows the S-cable, the SSVTP runner
+runs with a tiny checkpoint and refuses one without a rotation network before moving, and the
+followed share is measured along the centreline up to the loss of contact."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from tasks.follow import run_follow
+from tasks.perception import Perception, PerceptionError
+from tasks.scene import EVAL_SEED_BASE, make_scene_rig
+from tasks.scoring import contact_prefix, followed_share, project_to_line
+from tests.tasks.tiny_checkpoints import publish_tiny, publish_tiny_without_rotation
+
+
+def test_ellipse_baseline_follows_the_s_cable(tmp_path: Path) -> None:
+    rig = make_scene_rig("s_cable", EVAL_SEED_BASE)
+    result = run_follow(None, rig, trial=0, method="ellipse", out_dir=tmp_path)
+    assert result.score is not None and result.score > 0.5
+    assert result.details["followed_m"] > 0.08
+    assert result.figure is not None and Path(result.figure).exists()
+
+
+def test_ssvtp_runner_with_a_tiny_checkpoint(tmp_path: Path) -> None:
+    publish_tiny(tmp_path / "registry")
+    perception = Perception.from_registry(tmp_path / "registry", "latest", tmp_path / "cache")
+    rig = make_scene_rig("dress_seam", EVAL_SEED_BASE)
+    result = run_follow(perception, rig, trial=1)
+    assert result.score is not None and 0.0 <= result.score <= 1.0
+    assert result.details["stop_reason"] in ("monitor", "max_distance", "path_end")
+    assert result.thresholds["smoothing"] == 0.8 and result.readings >= 1
+
+
+def test_a_checkpoint_without_rotation_network_is_refused_before_moving(tmp_path: Path) -> None:
+    publish_tiny_without_rotation(tmp_path / "registry")
+    perception = Perception.from_registry(tmp_path / "registry", "latest", tmp_path / "cache")
+    rig = make_scene_rig("s_cable", EVAL_SEED_BASE)
+    with pytest.raises(PerceptionError, match="no rotation network"):
+        run_follow(perception, rig)
+    assert not rig.arm.is_connected
+
+
+def test_followed_share_counts_until_contact_is_lost() -> None:
+    line = [(0.0, 0.0), (0.1, 0.0)]
+    start = (0.02, 0.0)
+    trajectory = [(0.02 + 0.001 * i, 0.0) for i in range(50)]
+    touching = [True] * 30 + [False, True] + [False] * 18  # a 1-reading miss is not a loss
+    assert contact_prefix(touching) == 32
+    followed, share = followed_share(start, trajectory, touching, line)
+    assert followed == pytest.approx(0.031)
+    assert share == pytest.approx(0.031 / 0.08)
+    assert followed_share(start, trajectory, [False] * 50, line) == (0.0, 0.0)
+    assert project_to_line([(0.05, 0.01), (0.2, 0.0)], line) == pytest.approx([0.05, 0.1])
