@@ -18,20 +18,15 @@ true touch. ``chance_top1`` is the share of patches that cover the touch: what a
 scores, since many places look and feel alike (fabric interiors).
 
 Speed: the patches (H x W x R of them: 10 000 for the 50 cm workspace at 1 cm and 4 rotations)
-go through the vision network in batches, through an inference copy of it with batch norm
-folded into the convolutions and the grayscale-to-3-channel replication folded into the first
-convolution's weights; it is checked against the checkpoint's network on a probe batch when
-built and is not used if they differ.
+are cut once per overview and embedded in batches (:mod:`tasks.vision_batch`); several queries
+on one overview share them.
 """
 
 from __future__ import annotations
 
-import copy
-import itertools
 import math
 import statistics
 import time
-import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -40,11 +35,7 @@ from typing import Any
 import cv2
 import numpy as np
 import numpy.typing as npt
-import torch
-import torch.nn.functional as F  # noqa: N812  (torch's conventional alias)
 from pydantic import BaseModel, Field
-from torch import nn
-from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from dataset.augment import prescale
 from hardware.errors import ContactNotFoundError
@@ -57,7 +48,7 @@ from tasks.primitives import localization_heatmap
 from tasks.results import TaskResult
 from tasks.scene import EVAL_SEED_BASE, make_scene_rig
 from tasks.touch import Touch, press
-from training.models import Encoder
+from tasks.vision_batch import embed_vision_fast
 
 U8 = npt.NDArray[np.uint8]
 F32 = npt.NDArray[np.float32]
@@ -67,7 +58,6 @@ QUERY_SALT = 0x10CA
 FEATURE_SHARE = 0.75  # queries on a feature of the scene; the rest anywhere on the region
 QUERY_MARGIN_M = 0.012  # queries keep the whole footprint inside the mapped region
 MAX_PRESS_TRIES = 20
-EMBED_CHUNK = 512
 # The paper's figure scenes (dress seam, elastic band / ruffle, blouse buttons) and the zipper
 # of its method figure, plus a cable: different kinds of feature at the same time.
 LOCALIZE_PRESETS: tuple[str, ...] = (
@@ -138,7 +128,8 @@ def patch_views(
 
     The overview is first brought to the network's scale once (area averaging, as the training
     views are), then each patch is cut with room for any rotation and warped like a validation
-    view. Returns the views and the rescaled overview they were cut from.
+    view (quarter turns as exact rotations of the upright view: the same pixels the warp gives,
+    without the warp). Returns the views and the rescaled overview they were cut from.
     """
     image, mm = prescale(overview.image, overview.mm_per_px, perception.config)
     scaled = replace(overview, image=image, mm_per_px=mm)
@@ -150,8 +141,12 @@ def patch_views(
     i = 0
     for x, y in flat:
         crop = scaled.crop(float(x), float(y), side_m)
+        upright = perception.vision_view(crop, mm, 0.0)
         for angle in angles:
-            out[i] = perception.vision_view(crop, mm, angle)
+            if angle % 90.0 == 0.0:  # a quarter turn of the upright view is exact (tested)
+                out[i] = np.rot90(upright, round(angle / 90.0))
+            else:
+                out[i] = perception.vision_view(crop, mm, angle)
             i += 1
     return out, scaled
 
@@ -205,90 +200,6 @@ def embed_patches(perception: Perception, overview: Overview, centres: F64, rota
     emb = embed_vision_fast(perception, views)
     out: F32 = emb.reshape(h, w, rotations, -1)
     return out
-
-
-# --- fast batched vision embeddings -----------------------------------------------------------
-
-_FAST: weakref.WeakKeyDictionary[nn.Module, nn.Module | None] = weakref.WeakKeyDictionary()
-
-
-def _fuse_conv_bn(module: nn.Module) -> None:
-    """Fold every BatchNorm2d that directly follows a Conv2d in a Sequential into the conv."""
-    for child in module.children():
-        _fuse_conv_bn(child)
-    if isinstance(module, nn.Sequential):
-        names = list(module._modules)
-        for a, b in itertools.pairwise(names):
-            conv, norm = module._modules[a], module._modules[b]
-            if isinstance(conv, nn.Conv2d) and isinstance(norm, nn.BatchNorm2d):
-                module._modules[a] = fuse_conv_bn_eval(conv, norm)
-                module._modules[b] = nn.Identity()
-
-
-class _GrayEncoder(nn.Module):
-    """The vision encoder for inference: (B, 1, S, S) in, unit vectors out.
-
-    Replicating one channel to three and convolving equals convolving the one channel with the
-    three input-channel weights summed, at a third of the first layer's cost.
-    """
-
-    def __init__(self, encoder: Encoder) -> None:
-        super().__init__()
-        backbone = copy.deepcopy(encoder.backbone).eval()
-        _fuse_conv_bn(backbone)
-        first = next(m for m in backbone.modules() if isinstance(m, nn.Conv2d))
-        if first.in_channels != 3 or first.groups != 1:
-            raise ValueError("first convolution is not a 3-channel stem")
-        first.weight = nn.Parameter(first.weight.detach().sum(1, keepdim=True))
-        first.in_channels = 1
-        self.backbone = backbone.to(memory_format=torch.channels_last)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        out = self.backbone(x.contiguous(memory_format=torch.channels_last))
-        return F.normalize(out, dim=-1)
-
-
-def _fast_encoder(perception: Perception) -> nn.Module | None:
-    """The folded copy of this checkpoint's vision encoder, or None where it does not match."""
-    net = perception.checkpoint.vision
-    if net in _FAST:
-        return _FAST[net]
-    fast: nn.Module | None = None
-    if isinstance(net, Encoder) and net.modality == "vision":
-        try:
-            candidate = _GrayEncoder(net).to(perception.device).eval()
-        except (ValueError, StopIteration):
-            candidate = None
-        if candidate is not None:
-            size = perception.config.size
-            probe = torch.rand(4, 1, size, size, generator=torch.Generator().manual_seed(0))
-            probe = probe.to(perception.device)
-            with torch.inference_mode():
-                diff = (candidate(probe) - net(probe)).abs().max().item()
-            fast = candidate if diff < 1e-4 else None
-    _FAST[net] = fast
-    return fast
-
-
-def embed_vision_fast(perception: Perception, views: U8) -> F32:
-    """(N, d) embeddings of N vision views, as :meth:`Perception.embed_vision_views` computes
-    them (to float rounding), in chunks so the float batch never holds all N at once."""
-    fast = _fast_encoder(perception)
-    if fast is None:
-        chunks = [
-            perception.embed_vision_views(list(views[i : i + EMBED_CHUNK]))
-            for i in range(0, len(views), EMBED_CHUNK)
-        ]
-    else:
-        chunks = []
-        with torch.inference_mode():
-            for i in range(0, len(views), EMBED_CHUNK):
-                batch = torch.from_numpy(np.ascontiguousarray(views[i : i + EMBED_CHUNK]))
-                x = batch.unsqueeze(1).to(perception.device).float().div_(255.0)
-                chunks.append(fast(x).float().cpu().numpy())
-    if not chunks:
-        return np.zeros((0, perception.embed_dim), np.float32)
-    return np.concatenate(chunks).astype(np.float32)
 
 
 # --- scoring ----------------------------------------------------------------------------------

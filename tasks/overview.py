@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from hardware.base import Arm, Camera
+from hardware.base import Arm, Camera, CameraFrame
 from hardware.registry import Rig
 from schemas.geometry import MountOffset, Pose
 
@@ -156,6 +156,19 @@ def capture_overview(
         wall_s=time.perf_counter() - started_wall,
         tile_centres=centres,
     )
+
+
+def look_at(rig: Rig, x: float, y: float, yaw: float = 0.0) -> CameraFrame:
+    """One camera frame with the camera centred over (x, y): the collector's placement."""
+    arm, mount, motion = rig.arm, rig.config.mount, rig.config.motion
+    height = imaging_height(rig)
+    here = arm.pose()
+    if here.z < height:
+        arm.move_to(here.with_z(height), motion.approach_speed, motion.travel_accel)
+    target = mount.tactile_pose_for_camera(Pose(x=x, y=y, z=height - mount.dz, yaw=yaw))
+    arm.move_to(target.with_z(height), motion.travel_speed, motion.travel_accel)
+    arm.wait(CAMERA_SETTLE_S)
+    return rig.camera.read()
 
 
 def capture_rig_overview(rig: Rig, region: Region, mm_per_px: float = 0.25) -> Overview:

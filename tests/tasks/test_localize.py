@@ -12,8 +12,6 @@ import pytest
 
 from tasks.localize import (
     LocalizationMap,
-    _fast_encoder,
-    embed_vision_fast,
     evaluate_localization,
     heatmap_figure,
     hit_radius_m,
@@ -27,6 +25,7 @@ from tasks.localize import (
 from tasks.overview import Overview
 from tasks.perception import Perception
 from tasks.scene import make_scene_rig
+from tasks.vision_batch import embed_vision_fast, fast_vision_encoder
 from tests.training.conftest import publish_tiny
 
 SMALL = (0.2, 0.3, 0.2, 0.3)
@@ -76,16 +75,21 @@ def test_patches_are_cut_where_their_centres_are(perception: Perception) -> None
     means = views.reshape(6, 6, 4, -1).mean(axis=(2, 3))
     r, c = np.unravel_index(np.argmax(means), means.shape)
     assert tuple(centres[r, c]) == pytest.approx((0.035, 0.015))
-    # a view turned 180 degrees is the upright one turned (to bilinear resampling)
+    # each rotation is the warped view Perception makes at that angle (counter-clockwise)
     v = views.reshape(36, 4, *views.shape[1:])[r * 6 + c]
-    assert np.abs(np.rot90(v[0], 2).astype(int) - v[2].astype(int)).mean() < 8
+    crop = ov.crop(0.035, 0.015, 0.016 * math.sqrt(2) + 4 * ov.pitch_m)
+    for k in range(4):
+        warped = perception.vision_view(crop, ov.mm_per_px, 90.0 * k)
+        assert np.abs(warped.astype(int) - v[k].astype(int)).max() <= 1
+    turned = perception.vision_view(crop, ov.mm_per_px, 90.0).astype(int)
+    assert np.abs(turned - np.rot90(v[0]).astype(int)).max() <= 1
 
 
 def test_fast_embeddings_equal_the_checkpoints(perception: Perception) -> None:
     rng = np.random.default_rng(2)
     size = perception.config.size
     views = rng.integers(0, 255, (7, size, size), dtype=np.uint8)
-    assert _fast_encoder(perception) is not None  # the folded copy passed its probe
+    assert fast_vision_encoder(perception) is not None  # the folded copy passed its probe
     fast = embed_vision_fast(perception, views)
     plain = perception.embed_vision_views(list(views))
     np.testing.assert_allclose(fast, plain, atol=1e-5)
