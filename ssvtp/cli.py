@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "ssvtp.commands.serve",
     "ssvtp.commands.checkpoints",
     "ssvtp.commands.task",
+    "ssvtp.commands.eval",
 )
 
 

@@ -104,7 +104,7 @@ def _check(args: argparse.Namespace) -> None:
         raise TaskCommandError(f"--setup is for the sliding tasks, not {args.name}")
 
 
-def _registry(args: argparse.Namespace) -> str | Path:
+def registry_arg(args: argparse.Namespace) -> str | Path:
     value: str | None = args.registry
     if value is None:
         path = Path(args.data) / "checkpoints"
@@ -129,7 +129,7 @@ def _perception(args: argparse.Namespace) -> Perception | None:
     from tasks.perception import Perception
 
     try:
-        return Perception.from_registry(_registry(args), args.checkpoint, args.cache)
+        return Perception.from_registry(registry_arg(args), args.checkpoint, args.cache)
     except OSError as err:
         raise TaskCommandError(f"could not load checkpoint {args.checkpoint}: {err}") from err
 

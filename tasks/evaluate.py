@@ -1,0 +1,441 @@
+"""The paper's experiments on the sim rig: Tables I-IV and contact localisation, one checkpoint.
+
+Every cell runs ``trials`` trials (the paper: 10) on one task scene whose seed comes from
+:data:`~tasks.scene.EVAL_SEED_BASE` upwards (task presets are never collection layouts), the
+trials varying the start position as the paper's did. SSVTP runs with the paper's thresholds
+and, when the checkpoint's validation data is given, again with calibrated ones
+(:mod:`tasks.calibration`); the baselines run once. Nothing is tuned to the scenes: the same
+checkpoint, thresholds and setups for every trial.
+
+The report states, for every cell where SSVTP falls short of the paper's SSVTP figure or does
+not beat the baseline, how its trials failed (stopped off the target, never stopped, lost the
+feature), counted from the runs themselves.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, Field
+
+from hardware.registry import Rig
+from schemas.files import atomic_write_bytes
+from tasks.anomaly import run_anomaly
+from tasks.calibration import Calibration
+from tasks.classify import ClassificationEvaluation, evaluate_classification
+from tasks.follow import run_follow
+from tasks.localize import LocalizationEvaluation, evaluate_localization
+from tasks.perception import Perception
+from tasks.results import TaskResult
+from tasks.scene import EVAL_SEED_BASE, make_scene_rig
+from tasks.search import run_search
+
+SlidingTask = Literal["anomaly", "search", "follow"]
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One column of Tables I-III: a task on a scene, with the paper's figures per method."""
+
+    table: str
+    column: str
+    task: SlidingTask
+    preset: str
+    paper: dict[str, float]  # method -> successes of 10 (I, II) or mean % completed (III)
+    paper_sd: dict[str, float] | None = None
+
+
+BASELINE: dict[str, str] = {"anomaly": "image_diff", "search": "anomaly", "follow": "ellipse"}
+METHOD_NAMES: dict[str, str] = {
+    "image_diff": "Image diff",
+    "anomaly": "Anomaly det.",
+    "ellipse": "Ellipse fit",
+    "ssvtp": "SSVTP (paper thresholds)",
+    "ssvtp_calibrated": "SSVTP (calibrated thresholds)",
+}
+TABLE_TITLES: dict[str, str] = {
+    "I": "Table I: anomaly detection, successes of the trials",
+    "II": "Table II: feature search, successes of the trials",
+    "III": "Table III: edge following, % of the feature followed (mean +- sd)",
+}
+CELLS: tuple[Cell, ...] = (
+    Cell("I", "Knot 3mm", "anomaly", "knot_3mm", {"image_diff": 9, "ssvtp": 9}),
+    Cell("I", "Knot 1mm", "anomaly", "knot_1mm", {"image_diff": 0, "ssvtp": 8}),
+    Cell("I", "Lump", "anomaly", "lump", {"image_diff": 2, "ssvtp": 5}),
+    Cell("II", "Zipper", "search", "zipper_towels", {"anomaly": 0, "ssvtp": 10}),
+    Cell("II", "Garment", "search", "dress_ruffle", {"anomaly": 1, "ssvtp": 10}),
+    Cell("II", "Button", "search", "blouse_button", {"anomaly": 5, "ssvtp": 10}),
+    Cell(
+        "III", "S-shaped cable", "follow", "s_cable",
+        {"ellipse": 12.7, "ssvtp": 78.7}, {"ellipse": 24.0, "ssvtp": 3.4},
+    ),
+    Cell(
+        "III", "Dress seam", "follow", "dress_seam",
+        {"ellipse": 43.1, "ssvtp": 92.2}, {"ellipse": 35.4, "ssvtp": 23.3},
+    ),
+    Cell(
+        "III", "Shirt seam", "follow", "shirt_seam",
+        {"ellipse": 18.8, "ssvtp": 92.4}, {"ellipse": 9.6, "ssvtp": 19.1},
+    ),
+)  # fmt: skip
+PAPER_TABLE_IV: dict[str, tuple[float, str, int]] = {
+    "edge": (75.0, "corner", 36),
+    "corner": (93.0, "edge", 30),
+    "interior": (74.0, "edge", 43),
+    "overall": (80.0, "-", 109),
+}
+
+
+class EvalOptions(BaseModel):
+    trials: int = Field(10, ge=1)
+    seed: int = Field(0, ge=0, description="offset of the scene seeds from EVAL_SEED_BASE")
+    localization_queries: int = Field(50, ge=1)
+    classification_queries: int = Field(108, ge=1)
+    classification_scenes: int = Field(2, ge=1)
+    figures: bool = True
+    quick: bool = False
+
+    @classmethod
+    def quick_run(cls, seed: int = 0) -> EvalOptions:
+        """The smoke run the tests use: every cell and table once, a handful of queries."""
+        return cls(
+            trials=1,
+            seed=seed,
+            localization_queries=2,
+            classification_queries=6,
+            classification_scenes=1,
+            figures=False,
+            quick=True,
+        )
+
+
+class CellResult(BaseModel):
+    table: str
+    column: str
+    task: str
+    preset: str
+    scene_seed: int
+    method: str
+    trials: int
+    successes: int | None = None  # Tables I, II
+    mean_percent: float | None = None  # Table III
+    sd_percent: float | None = None
+    paper: float | None = None
+    paper_sd: float | None = None
+    failure_modes: dict[str, int] = Field(default_factory=dict)
+    thresholds: dict[str, float] = Field(default_factory=dict)
+    runs: list[TaskResult] = Field(default_factory=list)
+
+    @property
+    def figure(self) -> float:
+        """Comparable number: successes, or the mean % completed."""
+        return float(self.successes if self.successes is not None else self.mean_percent or 0.0)
+
+
+class EvalReport(BaseModel):
+    checkpoint: str
+    backbone: str
+    dataset_version: str | None
+    options: EvalOptions
+    calibration: dict[str, Any] | None
+    cells: list[CellResult]
+    localization: LocalizationEvaluation
+    classification: ClassificationEvaluation
+    shortfalls: list[str]
+    wall_s: float
+
+
+# --- running ----------------------------------------------------------------------------------
+
+
+def failure_mode(result: TaskResult) -> str:
+    """How a trial went, in the words of the report."""
+    reason = str(result.details.get("stop_reason", "?"))
+    if result.task == "follow":
+        share = result.score or 0.0
+        return "followed >= 90 %" if share >= 0.9 else f"stopped: {reason}"
+    if result.success:
+        return "success"
+    if reason == "policy":
+        return "stopped off the target"
+    if reason == "path_end":
+        return "never confirmed (ran off the path)"
+    return f"stopped: {reason}"
+
+
+def _run_cell_method(
+    perception: Perception,
+    cell: Cell,
+    method: str,
+    scene_seed: int,
+    options: EvalOptions,
+    out_dir: Path,
+    calibration: Calibration | None,
+    base_rig: Callable[[str, int], Rig],
+    progress: Progress,
+) -> CellResult:
+    runs: list[TaskResult] = []
+    calibrated = method == "ssvtp_calibrated"
+    runner_method = "ssvtp" if calibrated else method
+    for trial in range(options.trials):
+        rig = base_rig(cell.preset, scene_seed)
+        figure_dir = (
+            out_dir / "figures" / f"{cell.preset}-{method}"
+            if (options.figures and trial == 0)
+            else None
+        )
+        if cell.task == "anomaly":
+            threshold = calibration.anomaly_threshold if calibrated and calibration else None
+            result = run_anomaly(
+                perception, rig, trial=trial, method=runner_method,  # type: ignore[arg-type]
+                threshold=threshold, out_dir=figure_dir,
+            )  # fmt: skip
+        elif cell.task == "search":
+            reference = calibration.reference_tactile if calibrated and calibration else None
+            result = run_search(
+                perception, rig, trial=trial, method=runner_method,  # type: ignore[arg-type]
+                reference_tactile=reference, out_dir=figure_dir,
+            )  # fmt: skip
+        else:
+            result = run_follow(
+                perception, rig, trial=trial, method=runner_method,  # type: ignore[arg-type]
+                out_dir=figure_dir,
+            )  # fmt: skip
+        result = result.model_copy(update={"method": method})
+        runs.append(result)
+        outcome = (
+            f"{100 * (result.score or 0.0):.0f} % followed"
+            if cell.task == "follow"
+            else ("success" if result.success else failure_mode(result))
+        )
+        progress(
+            f"table {cell.table} {cell.column}: {METHOD_NAMES[method]} trial {trial}: {outcome}"
+        )
+    paper_key = "ssvtp" if calibrated else method
+    out = CellResult(
+        table=cell.table,
+        column=cell.column,
+        task=cell.task,
+        preset=cell.preset,
+        scene_seed=scene_seed,
+        method=method,
+        trials=len(runs),
+        paper=cell.paper.get(paper_key),
+        paper_sd=(cell.paper_sd or {}).get(paper_key),
+        failure_modes=dict(Counter(failure_mode(r) for r in runs)),
+        thresholds=runs[0].thresholds if runs else {},
+        runs=runs,
+    )
+    if cell.task == "follow":
+        shares = [100.0 * (r.score or 0.0) for r in runs]
+        out.mean_percent = statistics.fmean(shares)
+        out.sd_percent = statistics.pstdev(shares) if len(shares) > 1 else 0.0
+    else:
+        out.successes = sum(1 for r in runs if r.success)
+    return out
+
+
+def methods_for(cell: Cell, calibrated: bool, has_rotation: bool = True) -> list[str]:
+    """The baseline, SSVTP, and SSVTP calibrated where a threshold exists; following needs the
+    rotation network (a checkpoint without one runs the baseline only, and the report says so)."""
+    if cell.task == "follow" and not has_rotation:
+        return [BASELINE[cell.task]]
+    methods = [BASELINE[cell.task], "ssvtp"]
+    if calibrated and cell.task in ("anomaly", "search"):
+        methods.append("ssvtp_calibrated")
+    return methods
+
+
+def run_evaluation(
+    perception: Perception,
+    out_dir: Path,
+    options: EvalOptions,
+    *,
+    calibration: Calibration | None = None,
+    cells: Sequence[Cell] = CELLS,
+    rig_factory: Callable[[str, int], Rig] = make_scene_rig,
+    progress: Progress = lambda line: None,
+) -> EvalReport:
+    """Run every cell, the classification and the localisation; write the report files."""
+    start = time.monotonic()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results: list[CellResult] = []
+    for index, cell in enumerate(cells):
+        scene_seed = EVAL_SEED_BASE + options.seed * 100 + index
+        has_rotation = perception.checkpoint.rotation is not None
+        for method in methods_for(cell, calibration is not None, has_rotation):
+            results.append(
+                _run_cell_method(
+                    perception, cell, method, scene_seed, options, out_dir, calibration,
+                    rig_factory, progress,
+                )
+            )  # fmt: skip
+    passive_seed = EVAL_SEED_BASE + options.seed * 100 + 50
+    progress("table IV: towel classification")
+    classification = evaluate_classification(
+        perception,
+        rig_factory,
+        n_queries=options.classification_queries,
+        scenes=options.classification_scenes,
+        seed=passive_seed,
+        out_dir=out_dir / "figures" if options.figures else None,
+    )
+    progress("contact localisation")
+    localization = evaluate_localization(
+        perception,
+        rig_factory,
+        n_queries=options.localization_queries,
+        seed=passive_seed + 10,
+        out_dir=out_dir / "figures",
+        figures_per_scene=1,
+    )
+    manifest = perception.checkpoint.manifest
+    report = EvalReport(
+        checkpoint=manifest.version,
+        backbone=manifest.model.backbone,
+        dataset_version=manifest.dataset.version,
+        options=options,
+        calibration=calibration.summary() if calibration else None,
+        cells=results,
+        localization=localization,
+        classification=classification,
+        shortfalls=shortfalls(results, classification, perception.checkpoint.rotation is not None),
+        wall_s=time.monotonic() - start,
+    )
+    write_report(report, out_dir)
+    return report
+
+
+# --- judging and writing ----------------------------------------------------------------------
+
+
+def _scaled(result: CellResult) -> float:
+    """Successes scaled to 10 trials (the paper's), or the mean %: comparable to the paper."""
+    if result.successes is not None:
+        return 10.0 * result.successes / max(1, result.trials)
+    return result.mean_percent or 0.0
+
+
+def shortfalls(
+    cells: list[CellResult], classification: ClassificationEvaluation, has_rotation: bool = True
+) -> list[str]:
+    """One line per place where SSVTP misses the paper's SSVTP figure or the baseline."""
+    lines: list[str] = []
+    if not has_rotation:
+        lines.append("Table III: not run for SSVTP: the checkpoint has no rotation network")
+    by_cell: dict[tuple[str, str], dict[str, CellResult]] = {}
+    for result in cells:
+        by_cell.setdefault((result.table, result.column), {})[result.method] = result
+    for (table, column), methods in by_cell.items():
+        baseline = next(methods[m] for m in methods if m not in ("ssvtp", "ssvtp_calibrated"))
+        for name in ("ssvtp", "ssvtp_calibrated"):
+            if name not in methods:
+                continue
+            result = methods[name]
+            misses = []
+            if result.paper is not None and _scaled(result) < result.paper:
+                misses.append(f"below the paper's {result.paper:g}")
+            if _scaled(result) <= _scaled(baseline):
+                misses.append(f"not above {METHOD_NAMES[baseline.method]} ({_figure(baseline)})")
+            if misses:
+                modes = ", ".join(f"{k}: {v}" for k, v in sorted(result.failure_modes.items()))
+                lines.append(
+                    f"Table {table}, {column}, {METHOD_NAMES[name]}: {_figure(result)}, "
+                    f"{' and '.join(misses)}; trials: {modes}"
+                )
+    if classification.accuracy is not None and 100 * classification.accuracy < 80.0:
+        lines.append(
+            f"Table IV: overall accuracy {100 * classification.accuracy:.0f} % "
+            "below the paper's 80 %"
+        )
+    return lines
+
+
+def _figure(result: CellResult) -> str:
+    if result.successes is not None:
+        return f"{result.successes}/{result.trials}"
+    return f"{result.mean_percent:.1f} +- {result.sd_percent:.1f}"
+
+
+def _paper_figure(result: CellResult) -> str:
+    if result.paper is None:
+        return "-"
+    if result.successes is not None:
+        return f"{result.paper:g}/10"
+    return f"{result.paper:.1f} +- {result.paper_sd or 0.0:.1f}"
+
+
+def render_markdown(report: EvalReport) -> str:
+    out = [
+        f"# SSVTP evaluation on the sim rig: checkpoint {report.checkpoint}",
+        "",
+        f"Backbone {report.backbone}, trained on dataset version {report.dataset_version}; "
+        f"{report.options.trials} trial(s) per cell, scene seeds from {EVAL_SEED_BASE} "
+        f"(task presets: never a collection layout); wall time {report.wall_s:.0f} s."
+        + (" Quick smoke run: not a result." if report.options.quick else ""),
+        "",
+        "Cells read ours (the paper's).",
+        "",
+    ]
+    if report.calibration:
+        out += [f"Calibrated thresholds: {report.calibration}", ""]
+    for table, title in TABLE_TITLES.items():
+        rows = [c for c in report.cells if c.table == table]
+        columns = list(dict.fromkeys(c.column for c in rows))
+        methods = list(dict.fromkeys(c.method for c in rows))
+        out += [f"## {title}", "", "| method | " + " | ".join(columns) + " |"]
+        out.append("|---" * (len(columns) + 1) + "|")
+        for method in methods:
+            cells = {c.column: c for c in rows if c.method == method}
+            values = [
+                f"{_figure(cells[col])} ({_paper_figure(cells[col])})" if col in cells else "-"
+                for col in columns
+            ]
+            out.append(f"| {METHOD_NAMES[method]} | " + " | ".join(values) + " |")
+        out.append("")
+    cls = report.classification
+    out += [
+        f"## Table IV: towel classification (N = {cls.n})",
+        "",
+        "| category | accuracy % (paper) | primary confusor (paper) | N (paper) |",
+        "|---|---|---|---|",
+    ]
+    for name, stats in cls.per_class.items():
+        paper = PAPER_TABLE_IV.get(name)
+        acc = stats.get("accuracy")
+        acc_text = "-" if acc is None else f"{100 * float(acc):.0f}"
+        out.append(
+            f"| {name} | {acc_text} ({paper[0]:g}) | {stats.get('primary_confusor') or '-'} "
+            f"({paper[1]}) | {stats.get('n', '-')} ({paper[2]}) |"
+            if paper
+            else f"| {name} | {acc_text} | {stats.get('primary_confusor') or '-'} | "
+            f"{stats.get('n', '-')} |"
+        )
+    overall = "-" if cls.accuracy is None else f"{100 * cls.accuracy:.0f}"
+    out += [f"| overall | {overall} (80) | - | {cls.n} (109) |", ""]
+    loc = report.localization
+    out += [
+        f"## Contact localisation ({loc.n} queries)",
+        "",
+        f"Top-1 patch hit {100 * loc.top1:.0f} %, top-5 {100 * loc.top5:.0f} % "
+        f"(chance top-1 about {100 * loc.chance_top1:.1f} %), median error "
+        f"{loc.median_error_cm:.1f} cm. The paper shows heatmaps only; see figures/.",
+        "",
+        "## Where SSVTP falls short",
+        "",
+    ]
+    out += [f"- {line}" for line in report.shortfalls] or ["- nowhere"]
+    out.append("")
+    return "\n".join(out)
+
+
+def write_report(report: EvalReport, out_dir: Path) -> None:
+    atomic_write_bytes(out_dir / "report.json", report.model_dump_json(indent=2).encode())
+    atomic_write_bytes(out_dir / "report.md", render_markdown(report).encode())
