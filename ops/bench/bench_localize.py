@@ -31,9 +31,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
 import argparse  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
-import platform  # noqa: E402
 import statistics  # noqa: E402
-import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -43,6 +41,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 import torch  # noqa: E402
+from machine import cpu_model  # noqa: E402
 
 from schemas.training import TrainingConfig  # noqa: E402
 from tasks.localize import localization_map, patch_grid, patch_views  # noqa: E402
@@ -59,17 +58,6 @@ TARGET_S = 3.0
 REGION = (0.0, 0.5, 0.0, 0.5)  # the patch grid: the whole workspace
 STRIDE_M = 0.01
 MODELS = (("tiny", 96), ("regnet_y_800mf", 128))
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=5).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def load_perception(root: Path, backbone: str, size: int) -> Perception:

@@ -20,29 +20,17 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
-import subprocess  # noqa: E402
 import time  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
+from machine import cpu_model  # noqa: E402
 
 from hardware.sim.camera import render_camera  # noqa: E402
 from hardware.sim.tactile import render_tactile, sample_patch  # noqa: E402
 from hardware.sim.world import SimWorld  # noqa: E402
 from schemas.rig import RigConfig  # noqa: E402
 from schemas.sim import SceneConfig, SimConfig  # noqa: E402
-
-
-def _cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=5).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _bisect(patch, force: float) -> float:  # type: ignore[no-untyped-def]
@@ -102,7 +90,7 @@ def main() -> None:
     fast = run(args.pairs, naive=False)
     base = run(max(20, args.pairs // 4), naive=True)
     result = {
-        "cpu": _cpu_model(),
+        "cpu": cpu_model(),
         "optimised": fast,
         "baseline_naive": base,
         "speedup": fast["pairs_per_s"] / base["pairs_per_s"],

@@ -27,9 +27,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import statistics  # noqa: E402
-import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -40,6 +38,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 import torch  # noqa: E402
+from machine import cpu_model  # noqa: E402
 
 from hardware.sim.surface import Strand  # noqa: E402
 from hardware.sim.world import SimWorld  # noqa: E402
@@ -64,17 +63,6 @@ TACTILE_MM_PER_PX = 0.05
 CAMERA_MM_PER_PX = 0.125
 TARGET_MS = {"anomaly": 20.0, "search": 20.0, "follow": 60.0}
 MODELS = (("tiny", 96), ("regnet_y_800mf", 128))
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=5).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def render_frames(n: int) -> tuple[list[U8], U8, npt.NDArray[np.float32]]:

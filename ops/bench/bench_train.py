@@ -23,8 +23,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
-import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -32,6 +30,7 @@ from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import torch  # noqa: E402
+from machine import cpu_model  # noqa: E402
 from torch.utils.data import DataLoader  # noqa: E402
 
 from schemas.training import TrainingConfig  # noqa: E402
@@ -39,17 +38,6 @@ from training.distributed import init_distributed  # noqa: E402
 from training.losses import info_nce  # noqa: E402
 from training.synthetic import SyntheticPairs  # noqa: E402
 from training.trainer import ContrastivePhase, MetricsLog, fit  # noqa: E402
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=5).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def make_config(backbone: str, size: int, batch: int, steps: int) -> TrainingConfig:
