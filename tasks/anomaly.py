@@ -101,37 +101,54 @@ def run_anomaly(
         else:
             m1 = DEFAULT_DIFF_THRESHOLD if threshold is None else threshold
             policy = image_diff_policy(ImageDiffAnomalyDetector(history, m1, confirm))
-        record = slide(
-            rig,
-            setup.start,
-            setup.yaw,
-            policy,
-            setup.path,
-            config=slide_config,
-            max_distance_m=setup.max_distance_m,
+        thresholds = {"history": float(history), "threshold": m1, "confirm": float(confirm)}
+        return slide_to_stop(
+            "anomaly", method, rig, setup, policy, thresholds, slide_config, out_dir
         )
-        truth = rig.capabilities.ground_truth
-        success = stopped_on_target(truth, record, setup.targets)
-        preset, seed = scene_of(rig)
-        figure = None
-        if out_dir is not None:
-            title = f"anomaly {method} {preset} seed {seed} trial {setup.trial}: " + (
-                "n/a" if success is None else "success" if success else "failure"
-            )
-            figure = write_trajectory_figure(rig, record, setup, out_dir / FIGURE_NAME, title)
+
+
+def slide_to_stop(
+    task: Literal["anomaly", "search"],
+    method: str,
+    rig: Rig,
+    setup: TaskSetup,
+    policy: Policy,
+    thresholds: dict[str, float],
+    slide_config: SlideConfig | None,
+    out_dir: Path | None,
+    details_extra: dict[str, float | str] | None = None,
+) -> TaskResult:
+    """What anomaly detection and feature search share once their policy is built: slide until
+    the policy stops, score the stop against ground truth, draw the figure, report."""
+    record = slide(
+        rig,
+        setup.start,
+        setup.yaw,
+        policy,
+        setup.path,
+        config=slide_config,
+        max_distance_m=setup.max_distance_m,
+    )
+    success = stopped_on_target(rig.capabilities.ground_truth, record, setup.targets)
+    preset, seed = scene_of(rig)
+    figure = None
+    if out_dir is not None:
+        title = f"{task} {method} {preset} seed {seed} trial {setup.trial}: " + (
+            "n/a" if success is None else "success" if success else "failure"
+        )
+        figure = write_trajectory_figure(rig, record, setup, out_dir / FIGURE_NAME, title)
     last = record.last
     return TaskResult(
-        task="anomaly",
+        task=task,
         method=method,
         preset=preset,
         seed=seed,
         success=success,
-        score=None,
         stopped_at=(last.x, last.y) if last is not None else None,
         trajectory=record.trajectory,
         readings=len(record.readings),
         duration_s=record.duration_s,
-        thresholds={"history": float(history), "threshold": m1, "confirm": float(confirm)},
-        details=slide_details(record, setup),
+        thresholds=thresholds,
+        details={**slide_details(record, setup), **(details_extra or {})},
         figure=str(figure) if figure is not None else None,
     )

@@ -23,12 +23,11 @@ import numpy as np
 import numpy.typing as npt
 
 from hardware.registry import Rig
-from tasks.anomaly import FIGURE_NAME, decision_command, embedding_anomaly_policy
+from tasks.anomaly import decision_command, embedding_anomaly_policy, slide_to_stop
 from tasks.errors import TaskError
 from tasks.perception import Perception
 from tasks.primitives import AnomalyDetector, FeatureSearch, adaptive_search_threshold
 from tasks.results import TaskResult
-from tasks.scoring import stopped_on_target
 from tasks.sim_setups import sim_setup
 from tasks.sliding import (
     Command,
@@ -38,11 +37,7 @@ from tasks.sliding import (
     TaskSetup,
     capture_camera,
     rig_session,
-    scene_of,
-    slide,
-    slide_details,
 )
-from tasks.trajectory_figure import write_trajectory_figure
 
 F32 = npt.NDArray[np.float32]
 SearchMethod = Literal["ssvtp", "anomaly"]
@@ -101,35 +96,6 @@ def run_search(
             n = 20 if confirm is None else confirm
             policy = embedding_anomaly_policy(perception, AnomalyDetector(40, m, n))
             thresholds = {"history": 40.0, "threshold": m, "confirm": float(n)}
-        record = slide(
-            rig,
-            setup.start,
-            setup.yaw,
-            policy,
-            setup.path,
-            config=slide_config,
-            max_distance_m=setup.max_distance_m,
+        return slide_to_stop(
+            "search", method, rig, setup, policy, thresholds, slide_config, out_dir, details_extra
         )
-        success = stopped_on_target(rig.capabilities.ground_truth, record, setup.targets)
-        preset, seed = scene_of(rig)
-        figure = None
-        if out_dir is not None:
-            title = f"search {method} {preset} seed {seed} trial {setup.trial}: " + (
-                "n/a" if success is None else "success" if success else "failure"
-            )
-            figure = write_trajectory_figure(rig, record, setup, out_dir / FIGURE_NAME, title)
-    last = record.last
-    return TaskResult(
-        task="search",
-        method=method,
-        preset=preset,
-        seed=seed,
-        success=success,
-        stopped_at=(last.x, last.y) if last is not None else None,
-        trajectory=record.trajectory,
-        readings=len(record.readings),
-        duration_s=record.duration_s,
-        thresholds=thresholds,
-        details={**slide_details(record, setup), **details_extra},
-        figure=str(figure) if figure is not None else None,
-    )
