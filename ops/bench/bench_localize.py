@@ -42,16 +42,13 @@ import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 import torch  # noqa: E402
 from machine import cpu_model  # noqa: E402
+from random_checkpoint import random_perception  # noqa: E402
 
-from schemas.training import TrainingConfig  # noqa: E402
 from tasks.localize import localization_map, patch_grid, patch_views  # noqa: E402
 from tasks.overview import Overview, capture_rig_overview  # noqa: E402
 from tasks.perception import Perception  # noqa: E402
 from tasks.scene import make_scene_rig  # noqa: E402
 from tasks.touch import press  # noqa: E402
-from training.models import build_encoders  # noqa: E402
-from training.registry import DraftFields, Registry  # noqa: E402
-from training.trainer import model_spec  # noqa: E402
 
 U8 = npt.NDArray[np.uint8]
 TARGET_S = 3.0
@@ -61,22 +58,7 @@ MODELS = (("tiny", 96), ("regnet_y_800mf", 128))
 
 
 def load_perception(root: Path, backbone: str, size: int) -> Perception:
-    """Random-weight encoders of ``backbone`` at ``size``, through a registry, as runners load."""
-    config = TrainingConfig.model_validate({"encoder": {"backbone": backbone, "input_size": size}})
-    torch.manual_seed(0)
-    vision, tactile = build_encoders(config.encoder)
-    fields = DraftFields(
-        run_id=f"bench-{backbone}-{size}",
-        model=model_spec(config, with_rotation=False).model_dump(),
-        dataset={"version": "bench", "shards": [{"path": "r001.mcap", "sha256": "0" * 64}]},
-        training_config=config.model_dump(mode="json"),
-        metrics={},
-        code_version="bench",
-    )
-    registry = root / f"registry-{backbone}-{size}"
-    networks = {"vision": vision.state_dict(), "tactile": tactile.state_dict()}
-    Registry(registry).publish(networks, fields)
-    return Perception.from_registry(registry, "latest", root / f"cache-{backbone}-{size}")
+    return random_perception(root, backbone, size, with_rotation=False)
 
 
 def scene() -> tuple[Overview, U8, float, float]:

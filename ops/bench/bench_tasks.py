@@ -39,11 +39,11 @@ import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 import torch  # noqa: E402
 from machine import cpu_model  # noqa: E402
+from random_checkpoint import random_perception  # noqa: E402
 
 from hardware.sim.surface import Strand  # noqa: E402
 from hardware.sim.world import SimWorld  # noqa: E402
 from schemas.geometry import Pose  # noqa: E402
-from schemas.training import TrainingConfig  # noqa: E402
 from tasks.baselines import ImageDiffAnomalyDetector, contact_ellipse  # noqa: E402
 from tasks.perception import Perception  # noqa: E402
 from tasks.primitives import (  # noqa: E402
@@ -53,10 +53,6 @@ from tasks.primitives import (  # noqa: E402
     reference_shifts_mm,
 )
 from tasks.scene import scene_rig_config  # noqa: E402
-from training.models import build_encoders  # noqa: E402
-from training.registry import DraftFields, Registry  # noqa: E402
-from training.rotation import build_rotation_net  # noqa: E402
-from training.trainer import model_spec  # noqa: E402
 
 U8 = npt.NDArray[np.uint8]
 TACTILE_MM_PER_PX = 0.05
@@ -82,29 +78,7 @@ def render_frames(n: int) -> tuple[list[U8], U8, npt.NDArray[np.float32]]:
 
 
 def load_perception(root: Path, backbone: str, size: int) -> Perception:
-    """Random-weight networks of ``backbone`` at ``size``, through a registry, as runners load."""
-    config = TrainingConfig.model_validate(
-        {"encoder": {"backbone": backbone, "input_size": size}, "rotation": {"backbone": backbone}}
-    )
-    torch.manual_seed(0)
-    vision, tactile = build_encoders(config.encoder)
-    rotation = build_rotation_net(config.rotation)
-    networks = {
-        "vision": vision.state_dict(),
-        "tactile": tactile.state_dict(),
-        "rotation": rotation.state_dict(),
-    }
-    fields = DraftFields(
-        run_id=f"bench-{backbone}-{size}",
-        model=model_spec(config, with_rotation=True).model_dump(),
-        dataset={"version": "bench", "shards": [{"path": "r001.mcap", "sha256": "0" * 64}]},
-        training_config=config.model_dump(mode="json"),
-        metrics={},
-        code_version="bench",
-    )
-    registry = root / f"registry-{backbone}-{size}"
-    Registry(registry).publish(networks, fields)
-    return Perception.from_registry(registry, "latest", root / f"cache-{backbone}-{size}")
+    return random_perception(root, backbone, size, with_rotation=True)
 
 
 def median_ms(step: Callable[[U8], object], frames: list[U8], warmup: int) -> float:

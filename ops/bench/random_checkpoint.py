@@ -1,0 +1,38 @@
+"""Random-weight checkpoints for the task benchmarks: weights do not change speed, and loading
+through a registry measures the path task runners take (fetch, verify, build, load)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from schemas.training import TrainingConfig
+from tasks.perception import Perception
+from training.models import build_encoders
+from training.registry import DraftFields, Registry
+from training.rotation import build_rotation_net
+from training.trainer import model_spec
+
+
+def random_perception(root: Path, backbone: str, size: int, with_rotation: bool) -> Perception:
+    """Networks of ``backbone`` at ``size`` (and the rotation net), published and loaded."""
+    config = TrainingConfig.model_validate(
+        {"encoder": {"backbone": backbone, "input_size": size}, "rotation": {"backbone": backbone}}
+    )
+    torch.manual_seed(0)
+    vision, tactile = build_encoders(config.encoder)
+    networks = {"vision": vision.state_dict(), "tactile": tactile.state_dict()}
+    if with_rotation:
+        networks["rotation"] = build_rotation_net(config.rotation).state_dict()
+    fields = DraftFields(
+        run_id=f"bench-{backbone}-{size}",
+        model=model_spec(config, with_rotation=with_rotation).model_dump(),
+        dataset={"version": "bench", "shards": [{"path": "r001.mcap", "sha256": "0" * 64}]},
+        training_config=config.model_dump(mode="json"),
+        metrics={},
+        code_version="bench",
+    )
+    registry = root / f"registry-{backbone}-{size}"
+    Registry(registry).publish(networks, fields)
+    return Perception.from_registry(registry, "latest", root / f"cache-{backbone}-{size}")
