@@ -3,8 +3,11 @@
 The rig's camera takes the reference image over the setup's capture point; the setup's
 ``shot.direction`` says which way to follow in that image. The runner turns the reference view
 by minus that direction, so the feature runs along the view's +x axis (the convention of
-:class:`~tasks.primitives.EdgeFollower`), and makes two more views shifted half the view's width
-left and right of it (:func:`~tasks.primitives.reference_shifts_mm`). At each reading the
+:class:`~tasks.primitives.EdgeFollower`). The two views shifted half the view's width left and
+right of the direction (the content moved, as :func:`~tasks.primitives.reference_shifts_mm`
+defines them) are taken by the camera itself, moved half a view the other way
+(:func:`reference_shots`): shifting the 32 mm frame digitally would show black corners once the
+view is turned, and the network never saw those. At each reading the
 rotation network scores the tactile view against the three; the follower smooths the heading
 (lambda = 0.8) and picks the centering offset; the step goes along R^ + gain * T in the tool
 frame, turned into the workspace by the slide's fixed yaw (the tool does not turn: see
@@ -29,13 +32,13 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from hardware.base import TactileFrame
+from hardware.base import CameraFrame, TactileFrame
 from hardware.registry import Rig
 from tasks.anomaly import FIGURE_NAME
 from tasks.baselines import EllipseFollower
 from tasks.errors import TaskError
 from tasks.perception import Perception, PerceptionError
-from tasks.primitives import EdgeFollower, reference_shifts_mm, wrap_angle
+from tasks.primitives import EdgeFollower, wrap_angle
 from tasks.results import TaskResult
 from tasks.scoring import LOST_READINGS, FollowMonitor, followed_share, touches
 from tasks.sim_setups import sim_setup
@@ -61,18 +64,31 @@ FollowMethod = Literal["ssvtp", "ellipse"]
 FOLLOW_METHODS: tuple[str, ...] = ("ssvtp", "ellipse")
 
 
-def reference_views(
-    perception: Perception, image: U8, mm_per_px: float, direction: float
-) -> list[U8]:
-    """Centre, left and right views of the reference, each turned so the direction to follow
-    (radians in the image frame) runs along the view's +x axis."""
-    angle = -math.degrees(direction)
-    left, right = reference_shifts_mm(perception.field_mm)
+def reference_shots(shot: CameraShot, field_mm: float) -> list[CameraShot]:
+    """The capture points of the centre, left and right reference views.
+
+    The left view shows the content moved half a view to the left of the direction to follow,
+    i.e. what the camera sees from half a view to the right of the capture point (and the
+    other way round). Directions: ``shot.direction`` is in the image (tool) frame, turned into
+    the workspace by the capture yaw.
+    """
+    heading = shot.yaw + shot.direction
+    left_x, left_y = -math.sin(heading), math.cos(heading)  # unit normal, left of the heading
+    half = field_mm / 2000.0
     return [
-        perception.vision_view(image, mm_per_px, angle),
-        perception.vision_view(image, mm_per_px, angle, left),
-        perception.vision_view(image, mm_per_px, angle, right),
+        shot,
+        shot.model_copy(update={"x": shot.x - half * left_x, "y": shot.y - half * left_y}),
+        shot.model_copy(update={"x": shot.x + half * left_x, "y": shot.y + half * left_y}),
     ]
+
+
+def reference_views(
+    perception: Perception, frames: list[CameraFrame], direction: float
+) -> list[U8]:
+    """Views of the centre, left and right reference frames, each turned so the direction to
+    follow (radians in the image frame) runs along the view's +x axis."""
+    angle = -math.degrees(direction)
+    return [perception.vision_view(f.image, f.mm_per_px, angle) for f in frames]
 
 
 def rotation_policy(
@@ -149,10 +165,8 @@ def run_follow(
         start_heading = wrap_angle(shot.yaw + shot.direction - setup.yaw)  # tool frame
         policy: Policy
         if method == "ssvtp" and perception is not None:
-            reference = capture_camera(rig, shot)
-            views = reference_views(
-                perception, reference.image, reference.mm_per_px, shot.direction
-            )
+            frames = [capture_camera(rig, s) for s in reference_shots(shot, perception.field_mm)]
+            views = reference_views(perception, frames, shot.direction)
             follower = EdgeFollower(
                 smoothing, perception.config.rotation_bins, initial_heading=start_heading
             )

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tasks.follow import run_follow
@@ -53,3 +54,28 @@ def test_followed_share_counts_until_contact_is_lost() -> None:
     assert share == pytest.approx(0.031 / 0.08)
     assert followed_share(start, trajectory, [False] * 50, line) == (0.0, 0.0)
     assert project_to_line([(0.05, 0.01), (0.2, 0.0)], line) == pytest.approx([0.05, 0.1])
+
+
+@pytest.mark.parametrize("direction", [0.0, 1.0])
+def test_side_references_taken_by_the_camera_match_the_shifted_views(direction: float) -> None:
+    """The left/right reference views come from the camera moved half a view the other way;
+    they show what the digital shift of the centre view shows (inside its unclipped part)."""
+    from dataset.augment import AugmentConfig, view
+    from tasks.follow import reference_shots
+    from tasks.primitives import reference_shifts_mm
+    from tasks.sliding import CameraShot, capture_camera, rig_session
+
+    config = AugmentConfig(size=64, geometry=False, color=False)
+    rig = make_scene_rig("shirt_seam", EVAL_SEED_BASE)
+    with rig_session(rig):
+        shot = CameraShot(x=0.25, y=0.25, yaw=0.3, direction=direction)
+        centre, left, right = (capture_camera(rig, s) for s in reference_shots(shot, 16.0))
+    angle = -np.degrees(direction)
+    for frame, shift in zip((left, right), reference_shifts_mm(16.0), strict=True):
+        physical = view(frame.image, frame.mm_per_px, config, angle).astype(np.float64)
+        digital = view(centre.image, centre.mm_per_px, config, angle, shift).astype(np.float64)
+        inside = digital > 0  # the digital shift's black corners are what this avoids
+        assert inside.mean() < 1.0 or direction == 0.0
+        corr = np.corrcoef(physical[inside], digital[inside])[0, 1]
+        assert corr > 0.8, f"shift {shift}: correlation {corr:.2f}"
+        assert physical.min() > 0  # a camera frame has no border
