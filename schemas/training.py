@@ -11,7 +11,7 @@ original code, see REFERENCE.md):
   code used lr 6e-5 with weight decay 1e-5 because it fine-tuned ImageNet weights; here the
   networks usually start from scratch, no weights can be downloaded), exponential decay
   gamma = 0.95 per epoch (paper; the code had 0.995), gradient clipping 0.5, batch 512 (paper).
-- Loss: symmetric InfoNCE with a fixed logit scale e (code), see :class:`LossConfig`.
+- Loss: symmetric InfoNCE with a learnable logit scale from 1/0.07, see :class:`LossConfig`.
 - Rotation network: N_b = 18 bins (paper; the code had 9), batch 32 (paper).
 """
 
@@ -72,17 +72,20 @@ class LossConfig(BaseModel):
     ``symmetric`` (default, as the authors' code): (CE(logits) + CE(logits^T)) / 2, so the
     vision->tactile and tactile->vision retrievals the tasks use are both trained.
     ``one_sided``: CE(V T^T) against the diagonal, as the paper writes it.
-    logits = scale * V T^T with scale = 1 / temperature. Default fixed scale e (temperature
-    1/e ~ 0.37, the code's value): with d = 8 and a few thousand pairs a bounded scale keeps the
-    embedding from collapsing onto a few sharp clusters; ``learnable_temperature`` trains
-    log(scale) as CLIP does, clamped to ``max_scale``. The paper's formula literally has scale 1.
+    logits = scale * V T^T with scale = 1 / temperature. Default: a learnable log(scale) as in
+    CLIP, from temperature 0.07, clamped to ``max_scale``. Measured on a 4500-pair sim dataset
+    (tiny backbone, 96 px, 15 epochs, BENCHMARKS.md "Training quality"): held-out top-1 / top-5
+    retrieval 4.4 % / 17 % against 2.2 % / 11 % with the authors' code's fixed scale e, whose
+    bound keeps the training loss far from its floor with d = 8 (no pair can score more than e
+    above another). ``learnable_temperature = false`` with ``temperature = 1/e`` is the code's
+    choice; the paper's formula literally has scale 1.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     kind: Literal["symmetric", "one_sided"] = "symmetric"
-    temperature: float = Field(1.0 / math.e, gt=0.001, le=100.0)
-    learnable_temperature: bool = False
+    temperature: float = Field(0.07, gt=0.001, le=100.0, description="initial, if learnable")
+    learnable_temperature: bool = True
     max_scale: float = Field(100.0, gt=1.0, description="clamp of a learnable logit scale")
 
 

@@ -43,9 +43,16 @@ def test_identical_pairs_with_orthogonal_rows() -> None:
     assert loss.item() == pytest.approx(math.log(1 + math.exp(-1)), abs=1e-6)
 
 
-def test_default_config_is_symmetric_with_fixed_scale_e() -> None:
+def test_default_config_is_symmetric_with_a_learnable_scale_from_1_over_007() -> None:
     loss = ContrastiveLoss(LossConfig())
     assert loss.symmetric
+    assert loss.scale().item() == pytest.approx(1 / 0.07, rel=1e-6)
+    assert [p.requires_grad for p in loss.parameters()] == [True]
+    assert loss(V, T).item() == pytest.approx(info_nce(V, T, 1 / 0.07, True).item(), abs=1e-5)
+
+
+def test_the_codes_fixed_scale_e_is_a_config_away() -> None:
+    loss = ContrastiveLoss(LossConfig(learnable_temperature=False, temperature=1 / math.e))
     assert loss.scale().item() == pytest.approx(math.e, rel=1e-6)
     assert not any(p.requires_grad for p in loss.parameters())
     assert loss(V, T).item() == pytest.approx(info_nce(V, T, math.e, True).item(), abs=1e-6)
