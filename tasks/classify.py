@@ -46,7 +46,7 @@ from hardware.sim.surface import Feature
 from hardware.sim.world import SimWorld
 from schemas.geometry import Pose
 from tasks.errors import TaskError
-from tasks.overview import look_at
+from tasks.motion import look_at
 from tasks.perception import Perception
 from tasks.primitives import KnnClassifier
 from tasks.results import TaskResult

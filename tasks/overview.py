@@ -36,16 +36,16 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from hardware.base import Arm, Camera, CameraFrame
+from hardware.base import Arm, Camera
 from hardware.registry import Rig
 from schemas.geometry import MountOffset, Pose
+from tasks.motion import CAMERA_SETTLE_S, imaging_height
 
 U8 = npt.NDArray[np.uint8]
 F32 = npt.NDArray[np.float32]
 Region = tuple[float, float, float, float]  # x0, x1, y0, y1 in metres
 
 # Let the arm's vibration die out before each exposure (as the collector does).
-CAMERA_SETTLE_S = 0.05
 FLAT_FIELD_MIN_TILES = 9
 DEFAULT_STEP_M = 0.016
 DEFAULT_USE_M = 0.020
@@ -86,12 +86,6 @@ class Overview:
         col, row = self.to_pixel(x, y)
         out = cv2.getRectSubPix(self.image, (n, n), (float(col), float(row)))
         return np.asarray(out, dtype=np.uint8)
-
-
-def imaging_height(rig: Rig) -> float:
-    """TCP height while the camera images: the collector's (tallest feature + camera height)."""
-    ws, stamp = rig.config.workspace, rig.config.stamp
-    return ws.table_z + ws.max_feature_height + stamp.camera_height
 
 
 def tile_centres(region: Region, step_m: float) -> list[tuple[float, float]]:
@@ -156,19 +150,6 @@ def capture_overview(
         wall_s=time.perf_counter() - started_wall,
         tile_centres=centres,
     )
-
-
-def look_at(rig: Rig, x: float, y: float, yaw: float = 0.0) -> CameraFrame:
-    """One camera frame with the camera centred over (x, y): the collector's placement."""
-    arm, mount, motion = rig.arm, rig.config.mount, rig.config.motion
-    height = imaging_height(rig)
-    here = arm.pose()
-    if here.z < height:
-        arm.move_to(here.with_z(height), motion.approach_speed, motion.travel_accel)
-    target = mount.tactile_pose_for_camera(Pose(x=x, y=y, z=height - mount.dz, yaw=yaw))
-    arm.move_to(target.with_z(height), motion.travel_speed, motion.travel_accel)
-    arm.wait(CAMERA_SETTLE_S)
-    return rig.camera.read()
 
 
 def capture_rig_overview(rig: Rig, region: Region, mm_per_px: float = 0.25) -> Overview:

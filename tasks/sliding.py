@@ -44,13 +44,13 @@ from hardware.base import CameraFrame, ContactReading, FeatureHit, TactileFrame
 from hardware.errors import ContactNotFoundError, HardwareError, ProtectiveStopError
 from hardware.registry import Rig
 from schemas.geometry import Pose
+from tasks.motion import look_at, press_at, rise_to, safe_height
 from tasks.results import TaskName
 
 Point = tuple[float, float]
 
 SLIDE_SPEED = 0.01  # m/s, the paper's sliding speed
 READING_RATE_HZ = 10.0  # the paper's tactile reading rate
-CAMERA_SETTLE_S = 0.05  # as the collector: let the arm settle before the camera exposes
 StopReason = Literal[
     "policy",
     "path_end",
@@ -239,39 +239,9 @@ class SlideRecord:
 # --- heights and camera shots -----------------------------------------------------------------
 
 
-def safe_height(rig: Rig) -> float:
-    """The lowest TCP height of unguarded moves (the collector's: tallest feature + hover)."""
-    ws, stamp = rig.config.workspace, rig.config.stamp
-    return ws.table_z + ws.max_feature_height + stamp.hover_height
-
-
-def imaging_height(rig: Rig) -> float:
-    """The TCP height while the camera images (the collector's)."""
-    ws, stamp = rig.config.workspace, rig.config.stamp
-    return ws.table_z + ws.max_feature_height + stamp.camera_height
-
-
-def rise_to(rig: Rig, z: float) -> None:
-    """Straight up to ``z`` where the arm is (never down), so no later move crosses low."""
-    pose = rig.arm.pose()
-    if pose.z < z:
-        motion = rig.config.motion
-        rig.arm.move_to(pose.with_z(z), motion.approach_speed, motion.travel_accel)
-
-
 def capture_camera(rig: Rig, shot: CameraShot) -> CameraFrame:
     """One camera frame centred on ``shot`` (the collector's camera placement)."""
-    arm, mount, motion = rig.arm, rig.config.mount, rig.config.motion
-    z = imaging_height(rig)
-    rise_to(rig, z)
-    camera_target = Pose(x=shot.x, y=shot.y, z=z - mount.dz, yaw=shot.yaw)
-    arm.move_to(
-        mount.tactile_pose_for_camera(camera_target).with_z(z),
-        motion.travel_speed,
-        motion.travel_accel,
-    )
-    arm.wait(CAMERA_SETTLE_S)
-    return rig.camera.read()
+    return look_at(rig, shot.x, shot.y, shot.yaw)
 
 
 def background_at(rig: Rig, point: Point, yaw: float, frames: int = 8) -> TactileFrame:
@@ -319,21 +289,6 @@ class _PathCursor:
         return self.points[-1]
 
 
-def _press(rig: Rig, start: Point, yaw: float) -> ContactReading:
-    arm, motion, stamp = rig.arm, rig.config.motion, rig.config.stamp
-    z = safe_height(rig)
-    rise_to(rig, z)
-    arm.move_to(
-        Pose(x=start[0], y=start[1], z=z, yaw=yaw), motion.travel_speed, motion.travel_accel
-    )
-    return arm.descend_until_force(
-        stamp.force_n,
-        motion.descent_speed,
-        motion.descent_accel,
-        max_travel=z - rig.config.workspace.z_min,
-    )
-
-
 def _restamp(rig: Rig, config: SlideConfig) -> None:
     """Back to the stamp force here: lift until below it, then a guarded descent to it."""
     arm, motion, stamp = rig.arm, rig.config.motion, rig.config.stamp
@@ -371,7 +326,7 @@ def slide(
     arm, truth = rig.arm, rig.capabilities.ground_truth
     cursor = _PathCursor(start, list(path or []))
     has_path = cursor.length > 0
-    press = _press(rig, start, yaw)
+    press = press_at(rig, start[0], start[1], yaw)
     record = SlideRecord(press=press, started_ns=arm.now_ns())
     pad_z = press.pose.z
     here: Point = start

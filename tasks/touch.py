@@ -15,6 +15,7 @@ from hardware.base import TactileFrame
 from hardware.errors import HardwareError
 from hardware.registry import Rig
 from schemas.geometry import Pose
+from tasks.motion import press_at, rise_to, safe_height
 
 
 @dataclass(frozen=True)
@@ -24,18 +25,9 @@ class Touch:
     force_n: float
 
 
-def safe_height(rig: Rig) -> float:
-    """Lowest TCP height of unguarded moves (the collector's)."""
-    ws, stamp = rig.config.workspace, rig.config.stamp
-    return ws.table_z + ws.max_feature_height + stamp.hover_height
-
-
 def retract(rig: Rig) -> None:
     """Straight up to the safe height where the arm is (never down)."""
-    pose, motion = rig.arm.pose(), rig.config.motion
-    z = safe_height(rig)
-    if pose.z < z:
-        rig.arm.move_to(pose.with_z(z), motion.approach_speed, motion.travel_accel)
+    rise_to(rig, safe_height(rig))
 
 
 def press(rig: Rig, x: float, y: float, yaw: float = 0.0) -> Touch:
@@ -44,18 +36,10 @@ def press(rig: Rig, x: float, y: float, yaw: float = 0.0) -> Touch:
     Raises :class:`~hardware.errors.ContactNotFoundError` where nothing can be pressed (the
     caller may pick another point) and other hardware errors as they come.
     """
-    arm, motion, stamp = rig.arm, rig.config.motion, rig.config.stamp
-    z = safe_height(rig)
-    retract(rig)
-    arm.move_to(Pose(x=x, y=y, z=z, yaw=yaw), motion.travel_speed, motion.travel_accel)
+    arm = rig.arm
     try:
-        arm.descend_until_force(
-            stamp.force_n,
-            motion.descent_speed,
-            motion.descent_accel,
-            max_travel=z - rig.config.workspace.z_min,
-        )
-        arm.wait(stamp.settle_s)
+        press_at(rig, x, y, yaw)
+        arm.wait(rig.config.stamp.settle_s)
         frame = rig.tactile.read()
         force = arm.force()
         truth = rig.capabilities.ground_truth

@@ -10,7 +10,8 @@ import pytest
 from hardware.registry import Rig
 from hardware.sim.world import SimWorld
 from schemas.geometry import Pose
-from tasks.overview import Overview, capture_rig_overview, imaging_height, tile_centres
+from tasks.motion import imaging_height
+from tasks.overview import Overview, capture_rig_overview, tile_centres
 from tasks.scene import make_scene_rig
 
 MM = 0.125
