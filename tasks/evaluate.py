@@ -131,6 +131,11 @@ class CellResult(BaseModel):
     paper_sd: float | None = None
     failure_modes: dict[str, int] = Field(default_factory=dict)
     thresholds: dict[str, float] = Field(default_factory=dict)
+    extreme_score: float | None = Field(
+        None,
+        description="median over trials of the slide's lowest (anomaly) or highest (search) "
+        "score: how near the threshold the detector came",
+    )
     runs: list[TaskResult] = Field(default_factory=list)
 
     @property
@@ -233,6 +238,7 @@ def _run_cell_method(
         thresholds=runs[0].thresholds if runs else {},
         runs=runs,
     )
+    out.extreme_score = extreme_score(cell.task, runs)
     if cell.task == "follow":
         shares = [100.0 * (r.score or 0.0) for r in runs]
         out.mean_percent = statistics.fmean(shares)
@@ -240,6 +246,21 @@ def _run_cell_method(
     else:
         out.successes = sum(1 for r in runs if r.success)
     return out
+
+
+def extreme_score(task: str, runs: list[TaskResult]) -> float | None:
+    """Median over trials of the lowest (anomaly: similarity or, for image diff, the distance's
+    highest) or highest (search) per-reading score; None for following."""
+    if task == "follow":
+        return None
+    extremes = []
+    for run in runs:
+        scores = [s for s in run.details.get("scores", []) if s is not None]
+        if not scores:
+            continue
+        fire_below = task == "anomaly" and run.method != "image_diff"
+        extremes.append(min(scores) if fire_below else max(scores))
+    return float(statistics.median(extremes)) if extremes else None
 
 
 def methods_for(cell: Cell, calibrated: bool, has_rotation: bool = True) -> list[str]:
@@ -346,9 +367,17 @@ def shortfalls(
                 misses.append(f"not above {METHOD_NAMES[baseline.method]} ({_figure(baseline)})")
             if misses:
                 modes = ", ".join(f"{k}: {v}" for k, v in sorted(result.failure_modes.items()))
+                near = ""
+                if result.extreme_score is not None and "threshold" in result.thresholds:
+                    word = "lowest" if result.task == "anomaly" else "highest"
+                    near = (
+                        f"; the slide's {word} score (median over trials) "
+                        f"{result.extreme_score:.3f} against the threshold "
+                        f"{result.thresholds['threshold']:.3f}"
+                    )
                 lines.append(
                     f"Table {table}, {column}, {METHOD_NAMES[name]}: {_figure(result)}, "
-                    f"{' and '.join(misses)}; trials: {modes}"
+                    f"{' and '.join(misses)}; trials: {modes}{near}"
                 )
     if classification.accuracy is not None and 100 * classification.accuracy < 80.0:
         lines.append(

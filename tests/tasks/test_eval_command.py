@@ -48,6 +48,8 @@ def test_eval_quick_writes_every_table_with_calibrated_thresholds(
     assert anomaly["thresholds"]["threshold"] == pytest.approx(
         report["calibration"]["anomaly_threshold"], abs=1e-4
     )
+    for cell in report["cells"]:
+        assert (cell["extreme_score"] is None) == (cell["task"] == "follow")
     assert report["classification"]["n"] == 6 and report["localization"]["n"] == 2
     markdown = (out / "report.md").read_text()
     for title in TABLE_TITLES.values():
