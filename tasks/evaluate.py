@@ -60,6 +60,13 @@ METHOD_NAMES: dict[str, str] = {
     "ssvtp": "SSVTP (paper thresholds)",
     "ssvtp_calibrated": "SSVTP (calibrated thresholds)",
 }
+
+
+def method_name(method: str, task: str) -> str:
+    """The report's name of a method; following has no threshold to qualify SSVTP by."""
+    return "SSVTP" if task == "follow" and method == "ssvtp" else METHOD_NAMES[method]
+
+
 TABLE_TITLES: dict[str, str] = {
     "I": "Table I: anomaly detection, successes of the trials",
     "II": "Table II: feature search, successes of the trials",
@@ -220,9 +227,8 @@ def _run_cell_method(
             if cell.task == "follow"
             else ("success" if result.success else failure_mode(result))
         )
-        progress(
-            f"table {cell.table} {cell.column}: {METHOD_NAMES[method]} trial {trial}: {outcome}"
-        )
+        name = method_name(method, cell.task)
+        progress(f"table {cell.table} {cell.column}: {name} trial {trial}: {outcome}")
     paper_key = "ssvtp" if calibrated else method
     out = CellResult(
         table=cell.table,
@@ -364,7 +370,8 @@ def shortfalls(
             if result.paper is not None and _scaled(result) < result.paper:
                 misses.append(f"below the paper's {result.paper:g}")
             if _scaled(result) <= _scaled(baseline):
-                misses.append(f"not above {METHOD_NAMES[baseline.method]} ({_figure(baseline)})")
+                base_name = method_name(baseline.method, baseline.task)
+                misses.append(f"not above {base_name} ({_figure(baseline)})")
             if misses:
                 modes = ", ".join(f"{k}: {v}" for k, v in sorted(result.failure_modes.items()))
                 near = ""
@@ -376,7 +383,8 @@ def shortfalls(
                         f"{result.thresholds['threshold']:.3f}"
                     )
                 lines.append(
-                    f"Table {table}, {column}, {METHOD_NAMES[name]}: {_figure(result)}, "
+                    f"Table {table}, {column}, {method_name(name, result.task)}: "
+                    f"{_figure(result)}, "
                     f"{' and '.join(misses)}; trials: {modes}{near}"
                 )
     if classification.accuracy is not None and 100 * classification.accuracy < 80.0:
@@ -427,7 +435,8 @@ def render_markdown(report: EvalReport) -> str:
                 f"{_figure(cells[col])} ({_paper_figure(cells[col])})" if col in cells else "-"
                 for col in columns
             ]
-            out.append(f"| {METHOD_NAMES[method]} | " + " | ".join(values) + " |")
+            task = rows[0].task if rows else ""
+            out.append(f"| {method_name(method, task)} | " + " | ".join(values) + " |")
         out.append("")
     cls = report.classification
     out += [
