@@ -12,6 +12,9 @@ alternating; the best of each is reported, and the ratio ours / plain.
 
 Usage: OMP_NUM_THREADS=1 .venv/bin/python ops/bench/bench_train.py [--backbones tiny,regnet_y_800mf]
        [--steps 8] [--batch 32] [--size 128] [--threads 1] [--json]
+
+On a machine with a GPU both loops run on it (the trainer adds mixed precision there, the plain
+loop does not); ``ops/bench/gpu_check.sh`` is the prepared device run (batch 512).
 """
 
 from __future__ import annotations
@@ -50,23 +53,33 @@ def make_config(backbone: str, size: int, batch: int, steps: int) -> TrainingCon
     )
 
 
-def plain(config: TrainingConfig, data: SyntheticPairs, steps: int) -> float:
-    """The loop anyone would write first; returns seconds for ``steps`` steps."""
+def plain(config: TrainingConfig, data: SyntheticPairs, steps: int, device: torch.device) -> float:
+    """The loop anyone would write first (on the trainer's device, no mixed precision);
+    returns seconds for ``steps`` steps."""
     torch.manual_seed(0)
     phase = ContrastivePhase(config)
-    vision, tactile = phase.networks["vision"], phase.networks["tactile"]
+    vision = phase.networks["vision"].to(device)
+    tactile = phase.networks["tactile"].to(device)
     params = [*vision.parameters(), *tactile.parameters()]
     optimizer = torch.optim.Adam(params, lr=config.optim.lr)
     loader = DataLoader(data, batch_size=config.optim.batch_size, shuffle=True, drop_last=True)
     start = time.perf_counter()
     for step, batch in enumerate(loader):
-        loss = info_nce(vision(batch["vision"]), tactile(batch["tactile"]), torch.e, True)
+        v, t = batch["vision"].to(device), batch["tactile"].to(device)
+        loss = info_nce(vision(v), tactile(t), torch.e, True)
         optimizer.zero_grad()
         loss.backward()  # type: ignore[no-untyped-call]
         optimizer.step()
         if step + 1 >= steps:
             break
+    synchronize(device)
     return time.perf_counter() - start
+
+
+def synchronize(device: torch.device) -> None:
+    """Wait for queued GPU work, so a timer stops after it, not when it was queued."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
 
 
 def ours(config: TrainingConfig, data: SyntheticPairs, steps: int) -> float:
@@ -86,6 +99,7 @@ def ours(config: TrainingConfig, data: SyntheticPairs, steps: int) -> float:
             log,
             max_steps=steps,
         )
+        synchronize(init_distributed().device)
         return time.perf_counter() - start
 
 
@@ -103,11 +117,13 @@ def bench(backbone: str, size: int, batch: int, steps: int, repeats: int) -> dic
     data = SyntheticPairs(batch * steps, size, seed=0)
     pairs = batch * steps
     best = {"plain": float("inf"), "ours": float("inf")}
+    device = init_distributed().device  # the trainer's: the GPU when there is one
     for _ in range(repeats):
-        best["plain"] = min(best["plain"], plain(config, data, steps))
+        best["plain"] = min(best["plain"], plain(config, data, steps, device))
         best["ours"] = min(best["ours"], ours(config, data, steps))
     data_s = data_only(data, batch, steps)
     return {
+        "device": str(device),
         "backbone": backbone,
         "size": size,
         "batch": batch,
@@ -135,9 +151,14 @@ def main() -> int:
         for name in args.backbones.split(",")
     ]
     if args.json:
-        print(json.dumps({"cpu": cpu_model(), "threads": args.threads, "results": results}))
+        gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+        summary = {"cpu": cpu_model(), "gpu": gpu, "threads": args.threads, "results": results}
+        print(json.dumps(summary))
         return 0
-    print(f"CPU: {cpu_model()}, torch threads {args.threads}, torch {torch.__version__}")
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none"
+    print(
+        f"CPU: {cpu_model()}, GPU: {gpu}, torch threads {args.threads}, torch {torch.__version__}"
+    )
     columns = ["backbone", "input", "batch", "steps", "plain pairs/s", "ours pairs/s"]
     print("| " + " | ".join([*columns, "ours/plain", "data only"]) + " |")
     print("|---|---|---|---|---|---|---|---|")
