@@ -14,6 +14,13 @@ def test_example_config_loads() -> None:
     assert settings.rig.arm.type == "sim"
 
 
+def test_quality_run_config_loads() -> None:
+    """ops/quality/tiny96.toml is the training-quality run BENCHMARKS.md reports."""
+    training = load_config(Settings, REPO / "ops" / "quality" / "tiny96.toml", environ={}).training
+    assert (training.encoder.backbone, training.encoder.input_size) == ("tiny", 96)
+    assert training.optim.epochs == 80 and training.rotation.optim.batch_size == 32
+
+
 def test_precedence_defaults_file_env_flags(tmp_path: Path) -> None:
     path = tmp_path / "c.toml"
     path.write_text("[collector]\ntarget_pairs = 10\nseed = 3\n")
