@@ -24,8 +24,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from sim_dataset import collect_dataset
+
 from dataset.archive import plan_archive
-from dataset.versions import DatasetStore, create_version
+from dataset.versions import DatasetStore
 
 NGINX_CONF = """worker_processes 2;
 daemon off;
@@ -41,28 +43,6 @@ http {{
   server {{ listen 127.0.0.1:{port}; root {www}; }}
 }}
 """
-
-
-def make_data(root: Path, pairs: int) -> Path:
-    from collector.board import StatusBoard
-    from collector.daemon import CollectorDaemon, initial_status
-    from hardware.registry import make_rig
-    from schemas.collector import CollectorConfig, GridConfig
-    from schemas.rig import RigConfig
-
-    config = CollectorConfig(
-        data_dir=root / "data",
-        target_pairs=pairs,
-        seed=1,
-        auto_reset=True,
-        samples_per_shard=pairs,  # one large shard (the grid below has >= pairs points)
-        grid=GridConfig(region=(0.0, 0.5, 0.0, 0.5)),
-        min_free_bytes=0,
-    )
-    rig = make_rig(RigConfig())
-    CollectorDaemon(config, rig, StatusBoard(status=initial_status(config, rig))).run()
-    create_version(config.data_dir, test_fraction=0.0)
-    return config.data_dir
 
 
 def fetch(urls: list[str]) -> tuple[float, int]:
@@ -104,7 +84,12 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         root.chmod(0o755)  # nginx workers run as www-data
-        data_dir = make_data(root, args.pairs)
+        data_dir = collect_dataset(
+            root,
+            args.pairs,
+            (0.0, 0.5, 0.0, 0.5),
+            samples_per_shard=args.pairs,  # one large shard (the grid has >= pairs points)
+        )
         store = DatasetStore(data_dir)
         manifest = store.latest()
         shard = max(manifest.shards, key=lambda s: s.bytes)

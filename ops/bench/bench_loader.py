@@ -25,31 +25,11 @@ from pathlib import Path
 
 import cv2
 import torch
+from sim_dataset import collect_dataset
 
 from dataset.public_layout import export_public
 from dataset.torch_datasets import ContrastivePairs, augment_on_device
-from dataset.versions import DatasetStore, create_version
-
-
-def make_data(root: Path, pairs: int) -> Path:
-    from collector.board import StatusBoard
-    from collector.daemon import CollectorDaemon, initial_status
-    from hardware.registry import make_rig
-    from schemas.collector import CollectorConfig, GridConfig
-    from schemas.rig import RigConfig
-
-    config = CollectorConfig(
-        data_dir=root / "data",
-        target_pairs=pairs,
-        seed=1,
-        auto_reset=True,
-        grid=GridConfig(region=(0.0, 0.25, 0.0, 0.25)),
-        min_free_bytes=0,
-    )
-    rig = make_rig(RigConfig())
-    CollectorDaemon(config, rig, StatusBoard(status=initial_status(config, rig))).run()
-    create_version(config.data_dir, test_fraction=0.0)
-    return config.data_dir
+from dataset.versions import DatasetStore
 
 
 def baseline_transforms() -> tuple[object, object]:
@@ -164,7 +144,7 @@ def main() -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        data_dir = make_data(root, args.pairs)
+        data_dir = collect_dataset(root, args.pairs, (0.0, 0.25, 0.0, 0.25))
         store = DatasetStore(data_dir)
         manifest = store.latest()
         export_public(store.reader(manifest), manifest, root / "public")
