@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from dataset.errors import DatasetError
 from dataset.versions import DatasetStore
 from tasks.errors import TaskError
 from tasks.perception import Perception
@@ -86,7 +87,7 @@ def calibrate(
     store = DatasetStore(data_dir)
     try:
         manifest = store.resolve(version)
-    except Exception as err:  # an unknown version or a data dir without it
+    except DatasetError as err:  # an unknown version, or a data dir without it
         raise TaskError(
             f"dataset version {version} of checkpoint {perception.version} is not in {data_dir}: "
             f"{err}"
