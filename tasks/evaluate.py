@@ -145,11 +145,6 @@ class CellResult(BaseModel):
     )
     runs: list[TaskResult] = Field(default_factory=list)
 
-    @property
-    def figure(self) -> float:
-        """Comparable number: successes, or the mean % completed."""
-        return float(self.successes if self.successes is not None else self.mean_percent or 0.0)
-
 
 class EvalReport(BaseModel):
     checkpoint: str
