@@ -37,7 +37,7 @@ from machine import cpu_model  # noqa: E402
 from torch.utils.data import DataLoader  # noqa: E402
 
 from schemas.training import TrainingConfig  # noqa: E402
-from training.distributed import init_distributed  # noqa: E402
+from training.distributed import DistContext, init_distributed  # noqa: E402
 from training.losses import info_nce  # noqa: E402
 from training.synthetic import SyntheticPairs  # noqa: E402
 from training.trainer import ContrastivePhase, MetricsLog, fit  # noqa: E402
@@ -82,7 +82,7 @@ def synchronize(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def ours(config: TrainingConfig, data: SyntheticPairs, steps: int) -> float:
+def ours(config: TrainingConfig, data: SyntheticPairs, steps: int, context: DistContext) -> float:
     torch.manual_seed(0)
     phase = ContrastivePhase(config)
     with tempfile.TemporaryDirectory(prefix="bench-train-") as tmp:
@@ -95,11 +95,11 @@ def ours(config: TrainingConfig, data: SyntheticPairs, steps: int) -> float:
             config.optim,
             config,
             Path(tmp) / "state",
-            init_distributed(),
+            context,
             log,
             max_steps=steps,
         )
-        synchronize(init_distributed().device)
+        synchronize(context.device)
         return time.perf_counter() - start
 
 
@@ -117,10 +117,11 @@ def bench(backbone: str, size: int, batch: int, steps: int, repeats: int) -> dic
     data = SyntheticPairs(batch * steps, size, seed=0)
     pairs = batch * steps
     best = {"plain": float("inf"), "ours": float("inf")}
-    device = init_distributed().device  # the trainer's: the GPU when there is one
+    context = init_distributed()
+    device = context.device  # the trainer's: the GPU when there is one
     for _ in range(repeats):
         best["plain"] = min(best["plain"], plain(config, data, steps, device))
-        best["ours"] = min(best["ours"], ours(config, data, steps))
+        best["ours"] = min(best["ours"], ours(config, data, steps, context))
     data_s = data_only(data, batch, steps)
     return {
         "device": str(device),
