@@ -20,7 +20,13 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from tasks.primitives import ConfirmingTrigger, Decision, FollowCommand, wrap_angle
+from tasks.primitives import (
+    ConfirmingTrigger,
+    Decision,
+    FollowCommand,
+    NormalWindow,
+    wrap_angle,
+)
 
 U8 = npt.NDArray[np.uint8]
 F32 = npt.NDArray[np.float32]
@@ -62,44 +68,37 @@ class ImageDiffAnomalyDetector:
     ``threshold``, confirmed when the median over ``confirm`` more readings stays above it.
 
     The window, warm-up, latching and the rule that confirmation readings never enter the window
-    are those of :class:`tasks.primitives.AnomalyDetector`; only the score differs (a distance,
-    so it fires above).
+    are :class:`tasks.primitives.NormalWindow`'s, as for :class:`tasks.primitives.AnomalyDetector`;
+    only the score differs (a distance, so it fires above).
     """
 
     def __init__(
         self, history: int = 40, threshold: float = DEFAULT_DIFF_THRESHOLD, confirm: int = 20
     ) -> None:
-        if history < 1:
-            raise ValueError(f"history must be >= 1 reading, got {history}")
-        self.history = int(history)
-        self.trigger = ConfirmingTrigger(threshold, confirm, fire_below=False)
-        self._window: deque[F32] = deque(maxlen=self.history)
+        trigger = ConfirmingTrigger(threshold, confirm, fire_below=False)
+        self._window = NormalWindow(history, trigger)
+
+    @property
+    def history(self) -> int:
+        return self._window.history
 
     @property
     def threshold(self) -> float:
-        return self.trigger.threshold
+        return self._window.trigger.threshold
 
     def reset(self) -> None:
-        self._window.clear()
-        self.trigger.reset()
+        self._window.reset()
 
     def _score(self, img: F32) -> float:
         if not self._window:
             return 0.0
-        stack = np.stack(self._window)
+        stack = self._window.stack()
         per_frame = np.sqrt(np.mean((stack - img[None]) ** 2, axis=(1, 2, 3)))
         return float(np.median(per_frame))
 
     def update(self, tactile_image: U8) -> Decision:
         img = diff_image(tactile_image)
-        score = self._score(img)
-        if len(self._window) < self.history:
-            self._window.append(img)
-            return Decision("warmup", score, 1.0, False)
-        decision = self.trigger.update(score)
-        if decision.state == "normal":
-            self._window.append(img)
-        return decision
+        return self._window.step(img, self._score(img))
 
     @staticmethod
     def scores(frames: Iterable[U8], history: int = 40) -> list[float]:

@@ -149,30 +149,65 @@ class ConfirmingTrigger:
         return Decision("rejected", median, 1.0, False)
 
 
+class NormalWindow:
+    """The last ``history`` normal readings of a sliding detector and the trigger that judges each
+    new one: the window rules every anomaly detector shares, whatever its score.
+
+    - Warm-up: the first ``history`` readings only fill the window (state "warmup", never fires).
+    - Afterwards a reading enters the window only when the trigger calls it normal, so readings
+      from a candidate to its verdict never do: an anomaly being confirmed cannot become the
+      normal it is compared with, and after a rejection the window is the one from before.
+    """
+
+    def __init__(self, history: int, trigger: ConfirmingTrigger) -> None:
+        if history < 1:
+            raise ValueError(f"history must be >= 1 reading, got {history}")
+        self.history = int(history)
+        self.trigger = trigger
+        self._items: deque[npt.NDArray[np.floating]] = deque(maxlen=self.history)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def stack(self) -> npt.NDArray[np.floating]:
+        """The window's readings stacked along a new first axis (call only when non-empty)."""
+        return np.stack(self._items)
+
+    def reset(self) -> None:
+        self._items.clear()
+        self.trigger.reset()
+
+    def step(self, item: npt.NDArray[np.floating], score: float) -> Decision:
+        """Judge ``score`` (the reading ``item`` scored against the window as it was)."""
+        if len(self._items) < self.history:
+            self._items.append(item)
+            return Decision("warmup", score, 1.0, False)
+        decision = self.trigger.update(score)
+        if decision.state == "normal":
+            self._items.append(item)
+        return decision
+
+
 class AnomalyDetector:
     """Paper IV-D: the median cosine similarity of the current tactile embedding to a window of
     earlier ones falls below m1 and stays there over n1 confirmation readings.
 
-    - Warm-up: the first ``history`` readings only fill the window (state "warmup", never
-      fires; the score is the median against the readings so far, 1.0 for the very first).
-    - Normal readings (score >= threshold) enter the window, which keeps the last ``history``.
-    - Readings from a candidate to its verdict never enter the window, whatever their score, so
-      an anomaly being confirmed cannot become the normal it is compared with; after a
-      rejection the window is the one from before the candidate.
-    - Confirmed: the detector latches (stop) until :meth:`reset`.
+    The window of :class:`NormalWindow` (warm-up, then normal readings only; during warm-up the
+    score is the median against the readings so far, 1.0 for the very first). Confirmed: the
+    detector latches (stop) until :meth:`reset`.
     """
 
     def __init__(self, history: int = 40, threshold: float = 0.3, confirm: int = 20) -> None:
-        if history < 1:
-            raise ValueError(f"history must be >= 1 reading, got {history}")
-        self.history = int(history)
-        self.trigger = ConfirmingTrigger(threshold, confirm, fire_below=True)
-        self._window: deque[npt.NDArray[np.float64]] = deque(maxlen=self.history)
+        self._window = NormalWindow(history, ConfirmingTrigger(threshold, confirm, fire_below=True))
         self._dim: int | None = None
 
     @property
+    def history(self) -> int:
+        return self._window.history
+
+    @property
     def threshold(self) -> float:
-        return self.trigger.threshold
+        return self._window.trigger.threshold
 
     @property
     def window_size(self) -> int:
@@ -180,8 +215,7 @@ class AnomalyDetector:
 
     def reset(self) -> None:
         """Forget the window and any candidate (a new slide)."""
-        self._window.clear()
-        self.trigger.reset()
+        self._window.reset()
 
     def score(self, embedding: F32) -> float:
         """Median cosine similarity of ``embedding`` to the window (no state change)."""
@@ -191,19 +225,12 @@ class AnomalyDetector:
     def _score(self, e: npt.NDArray[np.float64]) -> float:
         if not self._window:
             return 1.0
-        return float(np.median(np.stack(self._window) @ e))
+        return float(np.median(self._window.stack() @ e))
 
     def update(self, embedding: F32) -> Decision:
         e = _unit(_vector(embedding, "embedding", self._dim), "embedding")
         self._dim = e.shape[0]
-        score = self._score(e)
-        if len(self._window) < self.history:
-            self._window.append(e)
-            return Decision("warmup", score, 1.0, False)
-        decision = self.trigger.update(score)
-        if decision.state == "normal":
-            self._window.append(e)
-        return decision
+        return self._window.step(e, self._score(e))
 
 
 class FeatureSearch:
