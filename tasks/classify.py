@@ -50,7 +50,7 @@ from tasks.motion import look_at
 from tasks.perception import Perception
 from tasks.primitives import KnnClassifier
 from tasks.results import TaskResult
-from tasks.scene import EVAL_SEED_BASE, make_scene_rig
+from tasks.scene import EVAL_SEED_BASE, even_shares, make_scene_rig
 from tasks.touch import press
 from tasks.vision_batch import embed_vision_fast
 
@@ -305,9 +305,7 @@ def canonical_seed_for(seed: int) -> int:
 
 
 def _query_counts(n: int) -> dict[str, int]:
-    return {
-        c: n // len(CLASSES) + (1 if i < n % len(CLASSES) else 0) for i, c in enumerate(CLASSES)
-    }
+    return dict(zip(CLASSES, even_shares(n, len(CLASSES)), strict=True))
 
 
 def run_classify(
@@ -416,8 +414,7 @@ def evaluate_classification(
     canonical = build_classifier(perception, rig_factory("towels", c_seed), c_seed)
     results = []
     pairs: list[tuple[str, str]] = []
-    for i in range(scenes):
-        k = n_queries // scenes + (1 if i < n_queries % scenes else 0)
+    for i, k in enumerate(even_shares(n_queries, scenes)):
         result = run_classify(
             perception, rig_factory("towels", seed + i), seed + i, out_dir, k, canonical
         )

@@ -46,7 +46,7 @@ from tasks.overview import Overview, Region, capture_rig_overview
 from tasks.perception import Perception
 from tasks.primitives import localization_heatmap
 from tasks.results import TaskResult
-from tasks.scene import EVAL_SEED_BASE, make_scene_rig
+from tasks.scene import EVAL_SEED_BASE, even_shares, make_scene_rig
 from tasks.touch import Touch, press
 from tasks.vision_batch import embed_vision_fast
 
@@ -549,8 +549,9 @@ def evaluate_localization(
     results: list[TaskResult] = []
     scores: list[QueryScore] = []
     per_preset: dict[str, dict[str, Any]] = {}
+    shares = even_shares(n_queries, len(presets))
     for i, preset in enumerate(presets):
-        k = n_queries // len(presets) + (1 if i < n_queries % len(presets) else 0)
+        k = shares[i]
         if k == 0:
             continue
         result = run_localize(

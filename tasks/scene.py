@@ -16,6 +16,12 @@ from tasks.errors import TaskError
 EVAL_SEED_BASE = 1_000_000
 
 
+def even_shares(total: int, parts: int) -> list[int]:
+    """``total`` queries dealt over ``parts`` scenes or classes: equal shares, the first
+    ``total % parts`` one more."""
+    return [total // parts + (1 if i < total % parts else 0) for i in range(parts)]
+
+
 def scene_rig_config(preset: str, seed: int, base: RigConfig | None = None) -> RigConfig:
     """``base`` (default: the sim rig) with its sim scene set to ``preset`` at ``seed``."""
     if preset not in SCENE_PRESETS:
