@@ -21,8 +21,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
-from training.data_contract import check_pair_batch
-from training.metrics import chunked_retrieval
+from training.metrics import chunked_retrieval, embed_pairs
 
 SCORE = "retrieval_top1_mean"
 DEFAULT_TOLERANCE = 0.02  # two points of top-1: about the noise of a few hundred held-out pairs
@@ -82,18 +81,13 @@ def evaluate_retrieval(
     was = [(m, m.training) for m in (vision, tactile)]
     for module, _ in was:
         module.eval().to(device)
-    vs, ts = [], []
     try:
-        for batch in DataLoader(dataset, batch_size=256, shuffle=False):
-            pair = check_pair_batch(batch, input_size)
-            vs.append(vision(pair["vision"].to(device)).float().cpu())
-            ts.append(tactile(pair["tactile"].to(device)).float().cpu())
+        batches = DataLoader(dataset, batch_size=256, shuffle=False)
+        v, t = embed_pairs(vision, tactile, batches, input_size, device)
     finally:
         for module, training in was:
             module.train(training)
-    if not vs:
-        return {}
-    metrics = chunked_retrieval(torch.cat(vs), torch.cat(ts), candidates)
+    metrics = chunked_retrieval(v, t, candidates)
     if "v2t_top1" in metrics:
         metrics[SCORE] = score(metrics)
     return metrics

@@ -8,7 +8,33 @@ high as the right one. Ties count against the model, so a collapsed embedding (a
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from typing import Any
+
 import torch
+from torch import nn
+
+from training.data_contract import check_pair_batch
+
+
+@torch.no_grad()
+def embed_pairs(
+    vision: nn.Module,
+    tactile: nn.Module,
+    batches: Iterable[Any],
+    input_size: int,
+    device: torch.device,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Vision and tactile embeddings of every pair in ``batches`` (float32, on the CPU, in
+    order); (0, 0) tensors when there are none. The networks run in whatever mode they are in."""
+    vs, ts = [], []
+    for batch in batches:
+        pair = check_pair_batch(batch, input_size)
+        vs.append(vision(pair["vision"].to(device)).float().cpu())
+        ts.append(tactile(pair["tactile"].to(device)).float().cpu())
+    if not vs:
+        return torch.empty(0, 0), torch.empty(0, 0)
+    return torch.cat(vs), torch.cat(ts)
 
 
 def retrieval_ranks(queries: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:

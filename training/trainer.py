@@ -43,7 +43,7 @@ from training import checkpoint_io
 from training.data_contract import check_pair_batch, check_rotation_batch
 from training.distributed import DistContext, gather_with_grad, init_distributed, shutdown
 from training.losses import ContrastiveLoss
-from training.metrics import chunked_retrieval, rotation_accuracy
+from training.metrics import chunked_retrieval, embed_pairs, rotation_accuracy
 from training.models import build_encoders
 from training.registry import DraftFields, publish
 from training.rotation import build_rotation_net
@@ -145,15 +145,15 @@ class ContrastivePhase:
 
     @torch.no_grad()
     def validate(self, dataset: Dataset[Any], ctx: DistContext) -> dict[str, float]:
-        vision, tactile = self.networks["vision"], self.networks["tactile"]
-        vs, ts = [], []
-        for batch in _eval_batches(dataset, 256, self.config.run.num_workers):
-            pair = check_pair_batch(batch, self.config.encoder.input_size)
-            vs.append(vision(pair["vision"].to(ctx.device)).float().cpu())
-            ts.append(tactile(pair["tactile"].to(ctx.device)).float().cpu())
-        if not vs:
-            return {}
-        return chunked_retrieval(torch.cat(vs), torch.cat(ts), self.config.validation.candidates)
+        batches = _eval_batches(dataset, 256, self.config.run.num_workers)
+        v, t = embed_pairs(
+            self.networks["vision"],
+            self.networks["tactile"],
+            batches,
+            self.config.encoder.input_size,
+            ctx.device,
+        )
+        return chunked_retrieval(v, t, self.config.validation.candidates)
 
 
 @dataclass

@@ -30,16 +30,18 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.data import DataLoader
 
-from dataset.augment import AugmentConfig
 from dataset.reader import ShardReader, index_shard
 from dataset.torch_datasets import ContrastivePairs
 from hardware.sim.scenes import build_surface
 from hardware.sim.surface import Surface
 from schemas.shards import SHARD_DIR
 from schemas.sim import SceneConfig
+from schemas.training import TrainingConfig
+from training.data import augment_config
 from training.loader import load_checkpoint_dir
-from training.metrics import retrieval_ranks
+from training.metrics import embed_pairs, retrieval_ranks
 
 HOMOGENEOUS = {"fabric", "towel", "foam"}  # interiors that repeat; everything else is a feature
 FOOTPRINT_M = (0.012, 0.016)  # tactile view, tool x by tool y
@@ -90,7 +92,6 @@ def ceiling(groups: list[str], candidates: int, draws: int, seed: int) -> dict[s
     return {"top1": float(np.mean(top1)), "top5": float(np.mean(top5))}
 
 
-@torch.no_grad()
 def checkpoint_breakdown(
     checkpoint: Path,
     reader: ShardReader,
@@ -100,17 +101,12 @@ def checkpoint_breakdown(
     candidates: int,
 ) -> dict[str, object]:
     """The checkpoint's hits per kind of pair, and the ceiling of the same consecutive groups."""
-    assert len(kinds) == len(indices)
     loaded = load_checkpoint_dir(checkpoint)
+    trained_with = TrainingConfig.model_validate(loaded.manifest.training_config)
+    pairs = ContrastivePairs(reader, indices, config=augment_config(trained_with, train=False))
+    batches = DataLoader(pairs, batch_size=128, shuffle=False)
     size = loaded.manifest.model.input_size
-    views = AugmentConfig(size=size, vision_channels=1, geometry=False, color=False)
-    pairs = ContrastivePairs(reader, indices, config=views)
-    vision, tactile = [], []
-    for start in range(0, len(pairs), 128):
-        batch = [pairs[i] for i in range(start, min(start + 128, len(pairs)))]
-        vision.append(loaded.vision(torch.stack([b["vision"] for b in batch])))
-        tactile.append(loaded.tactile(torch.stack([b["tactile"] for b in batch])))
-    v, t = torch.cat(vision), torch.cat(tactile)
+    v, t = embed_pairs(loaded.vision, loaded.tactile, batches, size, torch.device("cpu"))
     rows: list[tuple[str, int, int, float, float]] = []  # kind, v2t rank, t2v rank, best@1, @5
     for start in range(0, len(indices) - candidates + 1, candidates):
         part = slice(start, start + candidates)
