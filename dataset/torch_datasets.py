@@ -51,11 +51,16 @@ class _PairDataset(Dataset[Item]):
     def __len__(self) -> int:
         return len(self.indices)
 
+    def _frames(self, index: int) -> tuple[np.ndarray, float, np.ndarray, float]:
+        """Sample ``index``'s camera and tactile images with their mm per pixel."""
+        camera, tactile, record = self.reader.images(index)
+        return camera, record.camera_mm_per_px, tactile, record.tactile_mm_per_px
+
     def _raw(self, position: int) -> tuple[np.ndarray, np.ndarray, Params]:
         index = self.indices[position]
-        camera, tactile, record = self.reader.images(index)
-        camera, camera_mm = prescale(camera, record.camera_mm_per_px, self.config)
-        tactile, tactile_mm = prescale(tactile, record.tactile_mm_per_px, self.config)
+        camera, camera_mm, tactile, tactile_mm = self._frames(index)
+        camera, camera_mm = prescale(camera, camera_mm, self.config)
+        tactile, tactile_mm = prescale(tactile, tactile_mm, self.config)
         rng = np.random.default_rng([self.seed, self.epoch, index])
         params = draw_params(
             rng, self.config, camera_mm, tactile_mm, rotation_pair=self.rotation_pair

@@ -9,17 +9,19 @@
    histogram of the difference says whether they do.
 2. Augmentation: the same on rotation pairs made by ``dataset.augment`` with a known relative
    turn; the difference must follow the turn, whatever the common angle.
-3. Learning (``--epochs`` > 0): the configured small rotation network trained from scratch on only
-   the strongly oriented training pairs (both coherences above ``--coherence``), cross-modal and
-   with the camera image standing in for the tactile one (same modality), validated on the
-   strongly oriented held-out pairs. The pairs go through the training augmentation batched in
-   memory (``apply_batch``), not the DataLoader.
+3. Learning (``--epochs`` > 0): the project's trainer (rotation phase, the small network from
+   scratch, the default optimiser and batch) on only the strongly oriented training pairs (both
+   coherences above ``--coherence``), cross-modal and with the camera image standing in for the
+   tactile one (same modality), validated on the strongly oriented held-out pairs.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import functools
 import json
+import tempfile
 import time
 from pathlib import Path
 
@@ -27,18 +29,27 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 import torch
-import torch.nn.functional as F  # noqa: N812
 from torch.utils.data import default_collate
 
 from dataset.augment import AugmentConfig, apply_batch, draw_params, prescale
 from dataset.reader import ShardReader
+from dataset.torch_datasets import ContrastivePairs, RotationPairs
 from dataset.versions import DatasetStore
-from schemas.training import RotationConfig
-from training.metrics import rotation_accuracy
-from training.rotation import build_rotation_net
+from schemas.training import TrainingConfig
+from training.data import ContractView, augment_config
+from training.trainer import TrainingData, train_and_publish
 
 SIZE = 96  # the quality run's input size
 DISC_MM = 5.0  # orientation is measured inside this radius: no pad border at any angle
+
+
+@functools.cache
+def central_disc(h: int, w: int) -> npt.NDArray[np.float32]:
+    """1 inside ``DISC_MM`` of the image centre, at the views' scale; 0 outside."""
+    yy, xx = np.mgrid[0:h, 0:w]
+    mm_per_px = AugmentConfig().field_mm / SIZE
+    inside = np.hypot(xx - (w - 1) / 2, yy - (h - 1) / 2) * mm_per_px < DISC_MM
+    return np.asarray(inside, dtype=np.float32)
 
 
 def orientation(gray: npt.NDArray[np.float32]) -> tuple[float, float]:
@@ -46,10 +57,7 @@ def orientation(gray: npt.NDArray[np.float32]) -> tuple[float, float]:
     smooth = cv2.GaussianBlur(gray, (0, 0), 1.5)
     gx = cv2.Sobel(smooth, cv2.CV_32F, 1, 0)
     gy = cv2.Sobel(smooth, cv2.CV_32F, 0, 1)
-    h, w = gray.shape
-    yy, xx = np.mgrid[0:h, 0:w]
-    mm_per_px = 16.0 / SIZE
-    disc = (np.hypot(xx - (w - 1) / 2, yy - (h - 1) / 2) * mm_per_px < DISC_MM).astype(np.float32)
+    disc = central_disc(*gray.shape)
     jxx, jyy, jxy = ((g * disc).sum() for g in (gx * gx, gy * gy, gx * gy))
     angle = float(np.degrees(0.5 * np.arctan2(2 * jxy, jxx - jyy)) % 180.0)
     coherence = float(np.hypot(jxx - jyy, 2 * jxy) / (jxx + jyy + 1e-9))
@@ -127,62 +135,57 @@ def augmentation_cues(
     return out
 
 
+class CameraAsTactile(RotationPairs):
+    """Rotation pairs with the camera image, as three channels, in the tactile image's place:
+    the same task with no modality gap."""
+
+    def _frames(self, index: int) -> tuple[np.ndarray, float, np.ndarray, float]:
+        camera, _, record = self.reader.images(index)
+        mm = record.camera_mm_per_px
+        return camera, mm, np.repeat(camera[..., None], 3, axis=2), mm
+
+
 def train_strong(
-    cams: torch.Tensor,
-    tacs: torch.Tensor,
-    mm: tuple[float, float],
-    train: npt.NDArray[np.int64],
-    val: npt.NDArray[np.int64],
+    reader: ShardReader,
+    train: list[int],
+    val: list[int],
     epochs: int,
     same_modality: bool,
-) -> list[dict[str, float]]:
-    torch.manual_seed(0)
-    fit = AugmentConfig(size=SIZE, vision_channels=1)
-    held = AugmentConfig(size=SIZE, vision_channels=1, color=False)
-    net = build_rotation_net(RotationConfig(backbone="tiny"))
-    optimiser = torch.optim.Adam(net.parameters(), lr=1e-3)
-    camera_mm, tactile_mm = mm
+    workdir: Path,
+) -> dict[str, dict[str, float]]:
+    """The project's trainer, rotation phase only, on the given pairs; first and last epoch."""
+    config = TrainingConfig.model_validate(
+        {
+            "encoder": {"backbone": "tiny", "input_size": SIZE},
+            "optim": {"epochs": 0},
+            "rotation": {"backbone": "tiny", "optim": {"epochs": epochs}},
+            "run": {"progress": False, "threads": 1},
+        }
+    )
+    kind = CameraAsTactile if same_modality else RotationPairs
+    fit, held = augment_config(config, True), augment_config(config, False)
 
-    def views(
-        idx: npt.NDArray[np.int64], config: AugmentConfig, epoch: int
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        second_mm = camera_mm if same_modality else tactile_mm
-        params = default_collate(
-            [
-                draw_params(
-                    np.random.default_rng([0, epoch, int(i)]), config, camera_mm, second_mm, True
-                )
-                for i in idx
-            ]
-        )
-        second = (
-            cams[idx][..., None].expand(-1, -1, -1, 3).contiguous() if same_modality else tacs[idx]
-        )
-        vision, touch = apply_batch(cams[idx], second, params, config)
-        return vision, touch, params["label"]
+    def rotations(indices: list[int], views: AugmentConfig) -> ContractView:
+        return ContractView(kind(reader, indices, config=views), with_label=True)
 
-    val_v, val_t, val_labels = views(val, held, 0)
-    history = []
-    for epoch in range(1, epochs + 1):
-        order = np.random.default_rng([1, epoch]).permutation(train)
-        total, steps = 0.0, 0
-        for start in range(0, len(order) - 32 + 1, 32):
-            vision, touch, labels = views(order[start : start + 32], fit, epoch)
-            loss = F.cross_entropy(net(vision, touch), labels)
-            optimiser.zero_grad()
-            loss.backward()  # type: ignore[no-untyped-call]
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 0.5)
-            optimiser.step()
-            total, steps = total + loss.item(), steps + 1
-        net.eval()
-        with torch.no_grad():
-            predicted = net(val_v, val_t).argmax(-1)
-        net.train()
-        row = {"epoch": epoch, "train_loss": total / max(1, steps)}
-        row.update(rotation_accuracy(predicted, val_labels, 18))
-        history.append(row)
-        print(json.dumps(row), flush=True)
-    return history
+    def pairs(indices: list[int]) -> ContractView:  # the contrastive phase runs 0 epochs
+        return ContractView(ContrastivePairs(reader, indices[:2], config=held), with_label=False)
+
+    data = TrainingData(
+        pairs_train=pairs(train),
+        pairs_val=pairs(val),
+        rotation_train=rotations(train, fit),
+        rotation_val=rotations(val, held),
+        lineage={"note": "rotation_cues: strongly oriented pairs only"},
+    )
+    run_dir = workdir / ("same" if same_modality else "cross")
+    train_and_publish(config, data, run_dir, workdir / "registry")
+    epochs_seen: dict[int, dict[str, float]] = {}
+    for row in csv.DictReader((run_dir / "metrics.csv").open()):
+        if row["phase"] == "rotation" and row["metric"] in ("epoch_loss", "rotation_within1"):
+            epochs_seen.setdefault(int(row["epoch"]), {})[row["metric"]] = float(row["value"])
+    ordered = [epochs_seen[e] for e in sorted(epochs_seen)]
+    return {"first": ordered[0], "last": ordered[-1]}
 
 
 def main() -> None:
@@ -206,15 +209,14 @@ def main() -> None:
         cams[strong], tacs[strong], camera_mm, tactile_mm
     )
     if args.epochs:
-        train = np.intersect1d(strong, reader.indices_of_rounds(manifest.splits.train))
-        val = np.intersect1d(strong, reader.indices_of_rounds(manifest.splits.test))
+        strong_set = set(strong.tolist())
+        train = [i for i in reader.indices_of_rounds(manifest.splits.train) if i in strong_set]
+        val = [i for i in reader.indices_of_rounds(manifest.splits.test) if i in strong_set]
         result["strong_train_pairs"], result["strong_val_pairs"] = len(train), len(val)
-        for same in (False, True):
-            name = "same_modality" if same else "cross_modal"
-            history = train_strong(
-                cams, tacs, (camera_mm, tactile_mm), train, val, args.epochs, same
-            )
-            result[name] = {"first": history[0], "last": history[-1]}
+        with tempfile.TemporaryDirectory() as workdir:
+            for same in (False, True):
+                name = "same_modality" if same else "cross_modal"
+                result[name] = train_strong(reader, train, val, args.epochs, same, Path(workdir))
     result["wall_s"] = round(time.perf_counter() - started, 1)
     print(json.dumps(result, indent=2))
 
