@@ -16,7 +16,7 @@ import threading
 import time
 import uuid
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -26,11 +26,11 @@ import numpy as np
 
 from collector.board import Command, Coverage, StatusBoard
 from collector.capture import Capture, CaptureRoutine, SampleRejectedError
-from collector.faults import DISK_LOW, REPEATED_SKIPS, FaultAdvice, advice_for
+from collector.faults import DISK_LOW, REPEATED_SKIPS, SHARD_DAMAGED, FaultAdvice, advice_for
 from collector.grid import GridPoint, plan_round, round_seed
 from collector.notify import WebhookNotifier
-from collector.progress import RoundState, ShardIndex, load_index
-from collector.shards import repair_unfinished
+from collector.progress import RoundState, ShardIndex, load_index, read_contents
+from collector.shards import recover_damaged, repair_unfinished
 from hardware.base import TactileFrame
 from hardware.errors import HardwareError
 from hardware.registry import Rig
@@ -134,16 +134,8 @@ class CollectorDaemon:
     # --- the loop -----------------------------------------------------------------------------
 
     def run(self) -> int:
-        self.shard_dir.mkdir(parents=True, exist_ok=True)
-        for path, kept in repair_unfinished(self.shard_dir):
-            self.board.event("info", f"repaired unfinished shard {path.name}: {kept} samples kept")
-        self._index = load_index(self.shard_dir)
-        self.board.event(
-            "info",
-            f"resumed from {self._index.shards} shards: {self._index.acknowledged} samples",
-        )
-        self._publish_progress()
         try:
+            self._check_shards()
             self._connect()
             while not self._stop.is_set():
                 if self._index.acknowledged >= self.config.target_pairs:
@@ -165,6 +157,53 @@ class CollectorDaemon:
                 self.board.event("info", f"disconnect failed: {err}")
         self.board.event("state", "collector stopped")
         return 0
+
+    def _check_shards(self) -> None:
+        """Repair what a crash left, quarantine what is damaged, and resume from the rest."""
+        self.shard_dir.mkdir(parents=True, exist_ok=True)
+        repairs = repair_unfinished(self.shard_dir, self._rebuilt_metadata)
+        self._index = load_index(self.shard_dir)
+        if self._index.unreadable:
+            for path, why in self._index.unreadable:
+                repairs.append(recover_damaged(path, why, self._rebuilt_metadata))
+            self._index = load_index(self.shard_dir)
+        for repair in repairs:
+            self.board.event("info", repair.describe())
+        self.board.event(
+            "info",
+            f"resumed from {self._index.shards} shards: {self._index.acknowledged} samples",
+        )
+        self._publish_progress()
+        damaged = [repair for repair in repairs if repair.damage]
+        if damaged:
+            self._fault(
+                SHARD_DAMAGED, RuntimeError("; ".join(repair.describe() for repair in damaged))
+            )
+
+    def _rebuilt_metadata(
+        self, path: Path, round_index: int, samples: Sequence[SampleRecord]
+    ) -> tuple[RigMetadata, RoundMetadata]:
+        """Rig and round records for a damaged shard that lost its own: the round's from a
+        sibling shard of the same round, else rebuilt from the configuration and the samples."""
+        prefix = shard_name(round_index, 0).split("_p", 1)[0]
+        for sibling in sorted(self.shard_dir.glob(f"{prefix}_p*{SHARD_SUFFIX}")):
+            try:
+                found = read_contents(sibling)
+            except Exception:  # a damaged sibling: it is looked at in its turn
+                continue
+            if found is not None:
+                return self._rig_metadata(), found[0]
+        seed = round_seed(self.config.seed, round_index)
+        return self._rig_metadata(), RoundMetadata(
+            round=round_index,
+            seed=seed,
+            surface=samples[0].surface if samples else "",
+            grid_points=len(plan_round(self.config.grid, seed)),
+            started_unix=path.stat().st_mtime,
+            region=self.config.grid.region,
+            note="rebuilt after damage: seed, grid and region from the configuration, surface "
+            "from the samples, start time from the damaged file's modification time",
+        )
 
     def _connect(self) -> None:
         while True:

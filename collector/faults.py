@@ -32,6 +32,17 @@ DISK_LOW = FaultAdvice(
     ),
 )
 
+SHARD_DAMAGED = FaultAdvice(
+    "shard_damaged",
+    "A shard on disk is damaged",
+    (
+        "The damaged file was moved, unchanged, to DATA_DIR/shards/quarantine/ (nothing was "
+        "deleted); every sample that could still be read from it is back in the shard folder.",
+        "Damage that a crash cannot explain points at the disk: check it (dmesg, smartctl).",
+        "Confirm to go on collecting; grid points whose samples were lost are collected again.",
+    ),
+)
+
 REPEATED_SKIPS = FaultAdvice(
     "repeated_skips",
     "Point after point fails its checks",

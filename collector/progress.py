@@ -2,7 +2,8 @@
 
 Finished shards are read through their summary (the ``ssvtp.contents`` and round metadata
 records), so start-up does not decompress every image; a finished shard without that record
-falls back to a linear scan.
+falls back to a linear scan. A file that does not read, or is not named like a shard, is listed
+in :attr:`ShardIndex.unreadable` (for the collector to quarantine) instead of stopping the rest.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from schemas.shards import (
     SHARD_SUFFIX,
     RoundMetadata,
     ShardContents,
+    parse_shard_name,
 )
 
 
@@ -44,6 +46,7 @@ class ShardIndex:
     sample_ids: set[str] = field(default_factory=set)
     shards: int = 0
     duplicates: list[str] = field(default_factory=list)  # sample ids found twice (never expected)
+    unreadable: list[tuple[Path, str]] = field(default_factory=list)  # (file, why)
 
     @property
     def acknowledged(self) -> int:
@@ -56,11 +59,6 @@ class ShardIndex:
     @property
     def last_round(self) -> RoundState | None:
         return self.rounds[max(self.rounds)] if self.rounds else None
-
-
-def part_of(path: Path) -> int:
-    # names are r{round:04d}_p{part:03d}.mcap
-    return int(path.name.split("_p", 1)[1].split(".", 1)[0])
 
 
 def read_contents(path: Path) -> tuple[RoundMetadata, ShardContents] | None:
@@ -94,13 +92,22 @@ def contents_by_scan(path: Path) -> tuple[RoundMetadata, ShardContents] | None:
 def load_index(shard_dir: Path) -> ShardIndex:
     index = ShardIndex()
     for path in sorted(shard_dir.glob(f"*{SHARD_SUFFIX}")):
-        found = read_contents(path) or contents_by_scan(path)
+        name = parse_shard_name(path.name)
+        if name is None:
+            index.unreadable.append((path, "not a shard name"))
+            continue
+        try:
+            found = read_contents(path) or contents_by_scan(path)
+        except Exception as err:  # truncated, overwritten, not MCAP at all
+            index.unreadable.append((path, f"does not open ({type(err).__name__}: {err})"))
+            continue
         if found is None:
+            index.unreadable.append((path, "holds no round record"))
             continue
         round_meta, contents = found
         index.shards += 1
         state = index.rounds.setdefault(round_meta.round, RoundState(meta=round_meta))
-        state.parts.append(part_of(path))
+        state.parts.append(name[1])
         state.done.update(contents.grid_indices)
         state.skipped.update(contents.skipped)
         for sample_id in contents.sample_ids:

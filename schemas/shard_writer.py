@@ -26,6 +26,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 
 from schemas.files import fsync_dir
 from schemas.shards import (
+    CHANNEL_TOPICS,
     FRAME_CAMERA,
     FRAME_TACTILE,
     FRAME_WORKSPACE,
@@ -118,24 +119,28 @@ class ShardWriter:
         self._stream = self.path.open("xb")
         self._writer = Writer(self._stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=LIBRARY)
-        for topic, message_type in _PROTO_TOPICS.items():
-            schema_id = self._writer.register_schema(
-                name=message_type.DESCRIPTOR.full_name,  # type: ignore[attr-defined]
-                encoding=SchemaEncoding.Protobuf,
-                data=build_file_descriptor_set(message_type).SerializeToString(),
-            )
+        for topic in CHANNEL_TOPICS:  # this order gives every shard the same channel ids
+            if topic in _PROTO_TOPICS:
+                message_type = _PROTO_TOPICS[topic]
+                schema_id = self._writer.register_schema(
+                    name=message_type.DESCRIPTOR.full_name,  # type: ignore[attr-defined]
+                    encoding=SchemaEncoding.Protobuf,
+                    data=build_file_descriptor_set(message_type).SerializeToString(),
+                )
+                encoding = MessageEncoding.Protobuf
+            else:
+                model = _JSON_TOPICS[topic]
+                schema_id = self._writer.register_schema(
+                    name=f"ssvtp.{model.__name__}",
+                    encoding=SchemaEncoding.JSONSchema,
+                    data=json.dumps(model.model_json_schema()).encode(),
+                )
+                encoding = MessageEncoding.JSON
             self._channels[topic] = self._writer.register_channel(
-                topic=topic, message_encoding=MessageEncoding.Protobuf, schema_id=schema_id
+                topic=topic, message_encoding=encoding, schema_id=schema_id
             )
-        for topic, model in _JSON_TOPICS.items():
-            schema_id = self._writer.register_schema(
-                name=f"ssvtp.{model.__name__}",
-                encoding=SchemaEncoding.JSONSchema,
-                data=json.dumps(model.model_json_schema()).encode(),
-            )
-            self._channels[topic] = self._writer.register_channel(
-                topic=topic, message_encoding=MessageEncoding.JSON, schema_id=schema_id
-            )
+        if list(self._channels.values()) != list(range(1, len(CHANNEL_TOPICS) + 1)):
+            raise RuntimeError(f"mcap numbered the channels {self._channels}, not 1..n in order")
         self.round_index = round_meta.round
         self._writer.add_metadata(METADATA_RIG, {"json": rig.model_dump_json()})
         self._writer.add_metadata(METADATA_ROUND, {"json": round_meta.model_dump_json()})

@@ -11,11 +11,17 @@ metadata records whose single key ``json`` holds the JSON of :class:`RigMetadata
 
 Files: ``shards/r{round:04d}_p{part:03d}.mcap`` when finished (immutable, indexed), and
 ``... .mcap.inprogress`` while being written; an ``.inprogress`` file found at start-up is
-repaired. The writer is :mod:`schemas.shard_writer`, the repair :mod:`collector.shards`.
+repaired. A file that cannot be repaired or read is moved, never deleted, into
+``shards/quarantine/``. The writer is :mod:`schemas.shard_writer`, the repair
+:mod:`collector.shards`.
+
+Channels are registered in the order of :data:`CHANNEL_TOPICS`, so their ids are 1, 2, ...: a
+damaged shard whose Channel records were lost can still be read.
 """
 
 from __future__ import annotations
 
+import re
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -26,6 +32,7 @@ FORMAT_VERSION = 1
 SHARD_SUFFIX = ".mcap"
 INPROGRESS_SUFFIX = ".mcap.inprogress"
 SHARD_DIR = "shards"
+QUARANTINE_DIR = "quarantine"  # inside SHARD_DIR: damaged files, moved aside, never deleted
 
 TOPIC_CAMERA_IMAGE = "/camera/image"
 TOPIC_CAMERA_POSE = "/camera/pose"
@@ -36,6 +43,8 @@ TOPIC_SAMPLE = "/sample"
 TOPIC_SKIP = "/skip"
 
 SAMPLE_TOPICS = (TOPIC_CAMERA_IMAGE, TOPIC_CAMERA_POSE, TOPIC_TACTILE_IMAGE, TOPIC_TACTILE_POSE)
+# Registration order of the channels (ids 1..7); the first five carry protobuf, the rest JSON.
+CHANNEL_TOPICS = (*SAMPLE_TOPICS, TOPIC_TACTILE_BACKGROUND, TOPIC_SAMPLE, TOPIC_SKIP)
 
 METADATA_RIG = "ssvtp.rig"
 METADATA_ROUND = "ssvtp.round"
@@ -46,8 +55,17 @@ FRAME_CAMERA = "camera"
 FRAME_TACTILE = "tactile"
 
 
+_SHARD_NAME = re.compile(r"^r(\d{4,})_p(\d{3,})(?:\.mcap|\.mcap\.inprogress)$")
+
+
 def shard_name(round_index: int, part: int) -> str:
     return f"r{round_index:04d}_p{part:03d}"
+
+
+def parse_shard_name(file_name: str) -> tuple[int, int] | None:
+    """(round, part) of ``r{round}_p{part}.mcap`` (or ``.mcap.inprogress``); None otherwise."""
+    match = _SHARD_NAME.match(file_name)
+    return (int(match[1]), int(match[2])) if match else None
 
 
 class QualityFlags(BaseModel):
@@ -133,6 +151,11 @@ class RoundMetadata(BaseModel):
     grid_points: int
     started_unix: float
     region: tuple[float, float, float, float]
+    note: str | None = Field(
+        None,
+        description="set when a repair rebuilt this record because the shard's own was damaged "
+        "(then seed, grid and region come from the configuration, surface from the samples)",
+    )
 
 
 class ShardContents(BaseModel):

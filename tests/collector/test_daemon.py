@@ -33,6 +33,7 @@ from schemas.shards import (
     INPROGRESS_SUFFIX,
     METADATA_RIG,
     METADATA_ROUND,
+    QUARANTINE_DIR,
     SHARD_DIR,
     TOPIC_CAMERA_IMAGE,
     TOPIC_SAMPLE,
@@ -350,3 +351,61 @@ def test_changed_grid_mid_round_is_a_clear_config_error(
     with pytest.raises(ConfigError, match="grid configuration changed"):
         daemon.run()
     assert load_index(config.data_dir / SHARD_DIR).acknowledged >= 2  # nothing lost
+
+
+def _damage(shard_dir: Path, kind: str) -> Path:
+    """Damage the second shard of round 0 the way ``kind`` says; returns the damaged file."""
+    shard = shard_dir / "r0000_p001.mcap"
+    data = shard.read_bytes()
+    if kind == "unfinished_damaged_start":
+        shard.unlink()
+        shard = shard.with_name(shard.name + ".inprogress")
+        data = bytes(4096) + data[4096:]
+    elif kind == "named_like_no_shard":
+        shard.rename(shard_dir / "foo.mcap")
+        return shard_dir / "foo.mcap"
+    else:
+        data = {
+            "truncated": data[: len(data) // 2],
+            "garbage_after": data + b"\x05garbage" * 100,
+            "random": np.random.default_rng(0).bytes(len(data)),
+            "empty": b"",
+        }[kind]
+    shard.write_bytes(data)
+    return shard
+
+
+@pytest.mark.parametrize(
+    ("kind", "recovered"),
+    [
+        ("truncated", True),
+        ("garbage_after", True),
+        ("random", False),
+        ("empty", False),
+        ("named_like_no_shard", False),
+        ("unfinished_damaged_start", True),
+    ],
+)
+def test_a_damaged_shard_is_quarantined_with_a_fault_and_collection_goes_on(
+    tmp_path: Path, start_daemon: Callable[..., Running], kind: str, recovered: bool
+) -> None:
+    config = collector_config(tmp_path, target_pairs=14, samples_per_shard=6)
+    assert start_daemon(config).join() == 0  # r0000_p000 (6), r0000_p001 (6), r0000_p002 (2)
+    shard_dir = config.data_dir / SHARD_DIR
+    original = _damage(shard_dir, kind).read_bytes()
+    running = start_daemon(config.model_copy(update={"target_pairs": 20}))
+    running.wait(lambda: running.board.snapshot().state == CollectorState.FAULTED)
+    prompt = running.board.snapshot().prompt
+    assert prompt is not None and prompt.fault_code == "shard_damaged"
+    assert "r0000_p001" in prompt.message or "foo.mcap" in prompt.message
+    (held,) = (shard_dir / QUARANTINE_DIR).iterdir()
+    assert held.read_bytes() == original  # moved aside unchanged, never deleted
+    resumed_from = running.board.snapshot().acknowledged
+    assert resumed_from == (14 if recovered and kind != "truncated" else 8) or (
+        kind == "truncated" and 8 < resumed_from < 14
+    )
+    running.confirm()
+    assert running.join() == 0
+    index = load_index(shard_dir)
+    assert index.acknowledged == 20 and not index.duplicates and not index.unreadable
+    assert not list(shard_dir.glob(f"*{INPROGRESS_SUFFIX}"))

@@ -21,6 +21,7 @@ from schemas.shards import (
     METADATA_CONTENTS,
     METADATA_RIG,
     METADATA_ROUND,
+    QUARANTINE_DIR,
     SAMPLE_TOPICS,
     TOPIC_CAMERA_IMAGE,
     TOPIC_CAMERA_POSE,
@@ -157,8 +158,8 @@ def test_killed_shard_is_repaired_with_every_acknowledged_sample(tmp_path: Path)
     # the plain indexed reader cannot use the unfinished file
     with partial.open("rb") as f, pytest.raises(Exception):  # noqa: B017
         list(make_reader(f).iter_messages())
-    repaired = repair_unfinished(tmp_path)
-    assert repaired == [(path, 4)]
+    (repaired,) = repair_unfinished(tmp_path)
+    assert (repaired.final, repaired.kept, repaired.damage) == (path, 4, ())
     assert not partial.exists()
     scan = scan_shard(path, validate_crcs=True)
     assert scan.finished
@@ -212,3 +213,77 @@ def test_flipped_byte_is_caught_by_crc_validation(tmp_path: Path) -> None:
     path.write_bytes(bytes(data))
     with pytest.raises(Exception, match=r"(?i)crc"):
         scan_shard(path, validate_crcs=True)
+
+
+# --- damaged shards: quarantined, never deleted; what still reads is recovered ---------------
+
+
+def rebuilt(path: Path, round_index: int, samples: object) -> tuple[RigMetadata, RoundMetadata]:
+    return RIG, round_meta(round_index)
+
+
+def test_a_damaged_start_is_quarantined_and_its_samples_recovered(tmp_path: Path) -> None:
+    path = tmp_path / "r0000_p000.mcap"
+    writer, _, samples = write_shard(path, 8, finish=False)
+    damaged = bytearray(writer.path.read_bytes())
+    damaged[:4096] = bytes(4096)  # header, rig and round records and the first chunk's start
+    writer.path.write_bytes(bytes(damaged))
+    (repair,) = repair_unfinished(tmp_path, rebuilt)
+    assert repair.kept == 8 and repair.damage
+    assert repair.quarantined is not None and repair.quarantined.read_bytes() == bytes(damaged)
+    assert repair.quarantined.parent == tmp_path / QUARANTINE_DIR
+    scan = scan_shard(path, validate_crcs=True)
+    assert scan.finished
+    assert [s.record.sample_id for s in scan.samples] == [s[0].sample_id for s in samples]
+    assert not list(tmp_path.glob(f"*{INPROGRESS_SUFFIX}"))
+
+
+def test_without_its_records_a_damaged_shard_is_moved_aside_not_deleted(tmp_path: Path) -> None:
+    writer, _, _ = write_shard(tmp_path / "r0000_p000.mcap", 3, finish=False)
+    damaged = b"\0" * 4096 + writer.path.read_bytes()[4096:]
+    writer.path.write_bytes(damaged)
+    (repair,) = repair_unfinished(tmp_path)  # no fallback for the lost rig and round records
+    assert repair.final is None and repair.quarantined is not None
+    assert repair.quarantined.read_bytes() == damaged
+    assert "records are lost" in repair.describe()
+
+
+def test_repair_drops_a_chunk_that_fails_its_crc_and_says_so(tmp_path: Path) -> None:
+    path = tmp_path / "r0000_p000.mcap"
+    writer, ends, samples = write_shard(path, 8, finish=False)
+    data = bytearray(writer.path.read_bytes())
+    middle = (ends[3] + ends[4]) // 2  # inside sample 4's chunk (raw image bytes: zstd keeps
+    data[middle : middle + 4096] = bytes(range(256)) * 16  # them verbatim, so it decompresses)
+    writer.path.write_bytes(bytes(data))
+    (repair,) = repair_unfinished(tmp_path)
+    assert repair.kept == 7
+    assert any("CRC" in d for d in repair.damage) and any("samples 4 " in d for d in repair.damage)
+    assert repair.quarantined is not None and repair.quarantined.read_bytes() == bytes(data)
+    kept = [s.record.sample_id for s in scan_shard(path, validate_crcs=True).samples]
+    assert kept == [s[0].sample_id for i, s in enumerate(samples) if i != 4]
+
+
+def test_a_torn_beginning_holds_nothing_and_is_removed_quietly(tmp_path: Path) -> None:
+    (tmp_path / f"r0000_p000{INPROGRESS_SUFFIX}").write_bytes(b"\x89MCAP")
+    assert repair_unfinished(tmp_path) == []
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage_after", "random", "empty", "name"])
+def test_load_index_lists_unreadable_files_and_reads_the_rest(tmp_path: Path, damage: str) -> None:
+    write_shard(tmp_path / "r0000_p000.mcap", 2)
+    bad = tmp_path / ("foo.mcap" if damage == "name" else "r0001_p000.mcap")
+    write_shard(bad, 2)
+    data = bad.read_bytes()
+    bad.write_bytes(
+        {
+            "truncated": data[: len(data) * 2 // 3],
+            "garbage_after": data + b"\x07garbage" * 50,
+            "random": np.random.default_rng(1).bytes(5000),
+            "empty": b"",
+            "name": data,
+        }[damage]
+    )
+    index = load_index(tmp_path)
+    assert index.acknowledged == 2 and index.shards == 1
+    assert [path for path, _ in index.unreadable] == [bad]
