@@ -66,10 +66,15 @@ def ensure_token(data_dir: Path) -> tuple[str, bool]:
 
     A token file readable by others is tightened to 0600 (with a warning) rather than trusted.
     """
-    data_dir.mkdir(parents=True, exist_ok=True)
     path = token_path(data_dir)
     if not path.exists():
-        token = _create(path)
+        try:
+            data_dir.mkdir(parents=True, exist_ok=True)
+            token = _create(path)
+        except OSError as err:
+            raise TokenError(
+                f"cannot create the operator token {path}: {err.strerror or err}"
+            ) from None
         if token is not None:
             return token, True
     try:

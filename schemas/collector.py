@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 class GridConfig(BaseModel):
     """The paper's jittered grid: 2 cm pitch, +-1 cm jitter, 0-45 degrees of yaw per point."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     spacing_m: float = Field(0.02, gt=0.001, le=0.2)
     jitter_m: float = Field(0.01, ge=0, le=0.05, description="uniform +- jitter in x and y")
@@ -37,7 +37,7 @@ class GridConfig(BaseModel):
 
 
 class HttpConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     host: str = Field("127.0.0.1", description="bind address; loopback unless told otherwise")
     port: int = Field(8765, ge=0, le=65535, description="0 picks a free port")
@@ -47,7 +47,7 @@ class HttpConfig(BaseModel):
 
 
 class CollectorConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     data_dir: Path = Field(Path("data"), description="shards, token and state live here")
     target_pairs: int = Field(4500, ge=1)

@@ -4,6 +4,10 @@ Precedence, lowest first: model defaults, the TOML file, the environment, explic
 (command-line flags). Environment names nest with double underscores:
 ``SSVTP_RIG__STAMP__FORCE_N=25`` sets ``rig.stamp.force_n``. Values are read as JSON when they
 parse as JSON (numbers, booleans, lists), else as plain strings.
+
+The configuration models are strict (``auto_reset = "yes"`` is refused, not read as true), and
+:func:`validate_config` checks them in pydantic's JSON mode, so a TOML array fills a tuple and a
+string fills a path, as JSON has neither.
 """
 
 from __future__ import annotations
@@ -27,19 +31,26 @@ M = TypeVar("M", bound=BaseModel)
 
 
 def describe_validation_error(err: ValidationError, source: str = "configuration") -> str:
-    """One sentence per problem: where it is, what is wrong, and the value that was given."""
-    lines = [f"invalid {source}:"]
+    """One line: each problem as where it is, what is wrong and the value that was given."""
+    found = []
     for problem in err.errors():
         where = ".".join(str(part) for part in problem["loc"]) or "(top level)"
         message = problem["msg"]
         given = problem.get("input")
         if problem["type"] == "missing":
-            lines.append(f"  - {where} is required but was not given")
+            found.append(f"{where} is required but was not given")
         elif problem["type"] == "extra_forbidden":
-            lines.append(f"  - {where} is not a known setting (check the spelling)")
+            found.append(f"{where} is not a known setting (check the spelling)")
+        elif problem["type"] in ("model_type", "model_attributes_type", "dict_type"):
+            found.append(f"{where} must be a table of settings ([{where}]), not {given!r}")
         else:
-            lines.append(f"  - {where}: {message} (got {given!r})")
-    return "\n".join(lines)
+            found.append(f"{where}: {message} (got {given!r})")
+    return f"invalid {source}: " + "; ".join(found)
+
+
+def validate_config(model: type[M], data: Mapping[str, Any]) -> M:
+    """``model`` from plain data (TOML, environment, JSON), strictly; raises ValidationError."""
+    return model.model_validate_json(json.dumps(data, default=str))
 
 
 def _deep_merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
@@ -47,6 +58,8 @@ def _deep_merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any
     for key, value in extra.items():
         if isinstance(value, Mapping) and isinstance(merged.get(key), dict):
             merged[key] = _deep_merge(merged[key], value)
+        elif isinstance(value, Mapping) and key in merged:
+            continue  # a table over a plain value: keep the value, so validation names it
         else:
             merged[key] = value
     return merged
@@ -84,6 +97,13 @@ def read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"configuration file {path} does not exist") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"configuration file {path} is not valid TOML: {err}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(
+            f"configuration file {path} is not UTF-8 text (TOML must be): byte "
+            f"{err.object[err.start]:#04x} at position {err.start}"
+        ) from None
+    except OSError as err:
+        raise ConfigError(f"cannot read the configuration file {path}: {err.strerror}") from None
 
 
 def load_config(
@@ -106,7 +126,7 @@ def load_config(
     if overrides:
         data = _deep_merge(data, overrides)
     try:
-        return model.model_validate(data)
+        return validate_config(model, data)
     except ValidationError as err:
         source = f"configuration ({path})" if path is not None else "configuration"
         raise ConfigError(describe_validation_error(err, source)) from None
@@ -115,7 +135,7 @@ def load_config(
 class Settings(BaseModel):
     """The whole configuration file: one section per concern."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     rig: RigConfig = Field(default_factory=RigConfig)
     collector: CollectorConfig = Field(default_factory=CollectorConfig)

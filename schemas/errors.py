@@ -11,3 +11,7 @@ class SsvtpError(Exception):
 
 class ConfigError(SsvtpError):
     """A configuration value is missing or invalid; the message says which and why."""
+
+
+class StorageError(SsvtpError):
+    """A directory the software must write to cannot be written; the message says which."""

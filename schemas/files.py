@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import os
 import secrets
+import tempfile
 from pathlib import Path
+
+from schemas.errors import StorageError
 
 
 def fsync_dir(directory: Path) -> None:
@@ -33,3 +36,18 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     finally:
         tmp.unlink(missing_ok=True)
     fsync_dir(path.parent)
+
+
+def require_writable_dir(directory: Path, what: str) -> None:
+    """Make ``directory`` if needed and prove a file can be created in it, or raise
+    :class:`StorageError` saying why (a read-only file system, missing permission)."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=directory, prefix=".write-check-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        raise StorageError(
+            f"{what} {directory} is not writable ({err.strerror or err}); give a directory "
+            "this user can write to"
+        ) from None

@@ -53,7 +53,7 @@ class MountOffset(BaseModel):
     Expressed in the tool (flange) frame, so it turns with the yaw. Metres.
     """
 
-    model_config = ConfigDict(frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     dx: float = Field(0.0, description="along tool x, metres")
     dy: float = Field(-0.06, description="along tool y, metres")

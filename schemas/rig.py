@@ -23,7 +23,7 @@ class Workspace(BaseModel):
     tool centre point) hangs a mount offset beyond it.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     x_min: float = -0.1
     x_max: float = 0.6
@@ -57,7 +57,7 @@ class MotionLimits(BaseModel):
     arm travels 0.16 mm per control period.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     travel_speed: float = Field(0.25, gt=0, le=1.0, description="m/s between grid points")
     travel_accel: float = Field(1.2, gt=0, le=5.0, description="m/s^2")
@@ -70,7 +70,7 @@ class MotionLimits(BaseModel):
 class StampConfig(BaseModel):
     """How a tactile reading is taken."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     force_n: float = Field(20.0, gt=0, le=50, description="stamp until this normal force")
     force_tolerance_n: float = Field(1.0, gt=0, description="accepted deviation from force_n")
@@ -84,7 +84,7 @@ class StampConfig(BaseModel):
 class RigConfig(BaseModel):
     """Everything that describes one physical (or simulated) rig."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     arm: ArmConfig = Field(default_factory=SimArmConfig)
     camera: CameraConfig = Field(default_factory=SimCameraConfig)

@@ -26,7 +26,7 @@ SCENE_PRESETS: tuple[str, ...] = ScenePreset.__args__  # type: ignore[attr-defin
 class SceneConfig(BaseModel):
     """A reproducible surface: the same (preset, seed) always gives the same layout."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     preset: ScenePreset = "random"
     seed: int = Field(0, ge=0)
@@ -38,7 +38,7 @@ class SceneConfig(BaseModel):
 class NuisanceConfig(BaseModel):
     """Nuisances that change between rounds, so sim results do not come from a too-clean world."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     camera_noise_sigma: float = Field(3.0, ge=0, description="grey levels, 0-255")
     camera_gain_range: tuple[float, float] = (0.8, 1.2)
@@ -58,7 +58,7 @@ class NuisanceConfig(BaseModel):
 class FaultConfig(BaseModel):
     """Fault injection for tests and drills: each is a probability per call, or a forced count."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     protective_stop_p: float = Field(0.0, ge=0, le=1, description="per guarded descent")
     camera_timeout_p: float = Field(0.0, ge=0, le=1, description="per camera read")
@@ -68,7 +68,7 @@ class FaultConfig(BaseModel):
 class SimConfig(BaseModel):
     """The simulated world behind the sim backends."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     scene: SceneConfig = Field(default_factory=SceneConfig)
     nuisance: NuisanceConfig = Field(default_factory=NuisanceConfig)

@@ -54,7 +54,7 @@ def bin_center(index: int, n_bins: int) -> float:
 
 
 class EncoderConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     backbone: BackboneName = Field("regnet_y_800mf", description="torchvision backbone or 'tiny'")
     embed_dim: int = Field(8, ge=2, le=1024, description="latent size d (paper: 8)")
@@ -81,7 +81,7 @@ class LossConfig(BaseModel):
     choice; the paper's formula literally has scale 1.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     kind: Literal["symmetric", "one_sided"] = "symmetric"
     temperature: float = Field(0.07, gt=0.001, le=100.0, description="initial, if learnable")
@@ -90,7 +90,7 @@ class LossConfig(BaseModel):
 
 
 class OptimConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     lr: float = Field(1e-3, gt=0, le=1.0)
     weight_decay: float = Field(0.0, ge=0)
@@ -108,7 +108,7 @@ class RotationOptimConfig(OptimConfig):
 
 
 class RotationConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     enabled: bool = True
     backbone: BackboneName = "regnet_y_800mf"
@@ -119,14 +119,14 @@ class RotationConfig(BaseModel):
 
 
 class ValidationConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     candidates: int = Field(100, ge=2, description="retrieval among this many held-out pairs")
     every_epochs: int = Field(1, ge=1)
 
 
 class RunConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     seed: int = Field(0, ge=0)
     state_every_steps: int = Field(
@@ -144,7 +144,7 @@ class RunConfig(BaseModel):
 class TrainingConfig(BaseModel):
     """The ``[training]`` section: everything one training run needs besides its data."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     encoder: EncoderConfig = Field(default_factory=EncoderConfig)
     loss: LossConfig = Field(default_factory=LossConfig)

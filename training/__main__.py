@@ -18,7 +18,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from schemas.config import describe_validation_error, read_toml
+from schemas.config import describe_validation_error, read_toml, validate_config
 from schemas.errors import SsvtpError
 from schemas.training import TrainingConfig
 
@@ -28,7 +28,7 @@ def load_training_config(path: Path | None, overrides: dict[str, Any]) -> Traini
     for section, values in overrides.items():
         data[section] = {**data.get(section, {}), **values}
     try:
-        return TrainingConfig.model_validate(data)
+        return validate_config(TrainingConfig, data)
     except ValidationError as err:
         raise SsvtpError(describe_validation_error(err, "training configuration")) from None
 

@@ -36,6 +36,7 @@ from dataset.reader import ShardReader, index_shard
 from dataset.torch_datasets import ContrastivePairs
 from hardware.sim.scenes import build_surface
 from hardware.sim.surface import Surface
+from schemas.config import validate_config
 from schemas.shards import SHARD_DIR
 from schemas.sim import SceneConfig
 from schemas.training import TrainingConfig
@@ -102,7 +103,7 @@ def checkpoint_breakdown(
 ) -> dict[str, object]:
     """The checkpoint's hits per kind of pair, and the ceiling of the same consecutive groups."""
     loaded = load_checkpoint_dir(checkpoint)
-    trained_with = TrainingConfig.model_validate(loaded.manifest.training_config)
+    trained_with = validate_config(TrainingConfig, loaded.manifest.training_config)
     pairs = ContrastivePairs(reader, indices, config=augment_config(trained_with, train=False))
     batches = DataLoader(pairs, batch_size=128, shuffle=False)
     size = loaded.manifest.model.input_size

@@ -12,6 +12,8 @@ from types import FrameType
 from typing import Any
 
 from schemas.config import Settings, load_config
+from schemas.files import require_writable_dir
+from schemas.shards import SHARD_DIR
 from schemas.sim import SCENE_PRESETS
 
 PROGRESS_EVERY_S = 10.0
@@ -82,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
 
     settings = load_config(Settings, args.config, overrides=_overrides(args))
     config = settings.collector
-    config.data_dir.mkdir(parents=True, exist_ok=True)
+    # before anything else: on a read-only directory everything after would fail obscurely
+    require_writable_dir(config.data_dir / SHARD_DIR, "the data directory's shard folder")
     rig = make_rig(settings.rig)
     board = StatusBoard(status=initial_status(config, rig))
     daemon = CollectorDaemon(config, rig, board)

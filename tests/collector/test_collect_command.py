@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import os
 import re
+import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -19,7 +21,7 @@ import httpx
 import pytest
 
 from collector.progress import load_index
-from schemas.shards import INPROGRESS_SUFFIX, SHARD_DIR
+from schemas.shards import INPROGRESS_SUFFIX, QUARANTINE_DIR, SHARD_DIR
 from tests.browser import CHROMIUM, CHROMIUM_ARGS, needs_chromium
 from tests.collector.conftest import small_config_text
 
@@ -244,3 +246,73 @@ def test_operator_resets_surfaces_through_the_page(tmp_path: Path, collects: lis
     rounds = load_index(tmp_path / "data" / SHARD_DIR).rounds
     assert rounds[0].meta.surface.startswith("towel, denim shirt")
     assert rounds[1].meta.surface == "a dress with ruffles and a zipper bag"
+
+
+def _collect_command(data: Path, *extra: str) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "ssvtp.cli",
+        "collect",
+        "--data",
+        str(data),
+        "--port",
+        "0",
+        *extra,
+    ]
+
+
+def test_a_read_only_data_directory_is_one_clear_line(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    data.mkdir()
+    command = _collect_command(data, "--target", "5", "--auto-reset")
+    if os.geteuid() != 0:
+        data.chmod(0o555)
+    elif shutil.which("unshare"):  # root writes anywhere: mount a tiny read-only tmpfs instead
+        mount = f"mount -t tmpfs -o ro,size=1m tmpfs {shlex.quote(str(data))}"
+        command = ["unshare", "--mount", "sh", "-c", f"{mount} && exec {shlex.join(command)}"]
+    else:
+        pytest.skip("running as root without unshare: no read-only directory to be had")
+    result = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    if "mount:" in result.stderr:
+        pytest.skip(f"cannot mount a read-only tmpfs here: {result.stderr.strip()}")
+    assert result.returncode == 2, result.stderr
+    assert "not writable (Read-only file system)" in result.stderr or "Permission" in result.stderr
+    assert "Traceback" not in result.stderr and "disk is nearly full" not in result.stdout
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("text", ["collector = 5\n", '[collector]\nauto_reset = "yes"\n'])
+def test_wrongly_typed_settings_are_refused_in_one_line(tmp_path: Path, text: str) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    result = subprocess.run(
+        [*_collect_command(tmp_path / "data"), "--config", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert result.returncode == 2
+    (line,) = result.stderr.strip().splitlines()
+    assert "collector" in line and "Traceback" not in result.stderr
+
+
+def test_a_bad_finished_shard_is_a_fault_not_a_crash(
+    tmp_path: Path, collects: list[Collect]
+) -> None:
+    shard_dir = tmp_path / "data" / SHARD_DIR
+    shard_dir.mkdir(parents=True)
+    (shard_dir / "r0000_p000.mcap").write_bytes(os.urandom(20_000))
+    run = Collect("--data", str(tmp_path / "data"), "--port", "0", "--target", "3", "--auto-reset")
+    collects.append(run)
+    token = run.read_token()
+    status = run.wait_status("state", "faulted")
+    assert status["prompt"]["fault_code"] == "shard_damaged"
+    assert "r0000_p000.mcap" in status["prompt"]["message"]
+    confirm = f"{run.url}api/v1/collector/prompts/{status['prompt']['id']}/confirm"
+    httpx.post(confirm, headers={"Authorization": f"Bearer {token}"}, timeout=5)
+    assert run.proc.wait(timeout=60) == 0
+    assert not any("Traceback" in line for line in run.lines)
+    assert any("shard r0000_p000.mcap is damaged" in line for line in run.lines)
+    assert len(list((shard_dir / QUARANTINE_DIR).iterdir())) == 1
+    assert load_index(shard_dir).acknowledged == 3

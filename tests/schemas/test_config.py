@@ -46,12 +46,39 @@ def test_backend_chosen_by_name_from_config(tmp_path: Path) -> None:
         ('[rig.arm]\ntype = "ur5"\n', r"rig\.arm\.ur5\.host is required"),
         ('[rig.arm]\ntype = "kuka"\n', r"rig\.arm"),
         ("[collector\n", r"not valid TOML"),
+        (
+            '[collector]\nauto_reset = "yes"\n',
+            r"collector\.auto_reset: Input should be a valid bool",
+        ),
+        ('[rig.stamp]\nforce_n = "20"\n', r"rig\.stamp\.force_n: Input should be a valid number"),
+        ("[collector]\nseed = 1.5\n", r"collector\.seed: Input should be a valid integer"),
+        ("[rig.mount]\ndx = 0.0\ndz2 = 1\n", r"rig\.mount\.dz2 is not a known setting"),
+        ("collector = 5\n", r"collector must be a table of settings \(\[collector\]\), not 5"),
     ],
 )
 def test_bad_values_read_like_sentences(tmp_path: Path, text: str, expected: str) -> None:
     path = tmp_path / "c.toml"
     path.write_text(text)
-    with pytest.raises(ConfigError, match=expected):
+    with pytest.raises(ConfigError, match=expected) as raised:
+        # the flags of `ssvtp collect` always add (possibly empty) sections on top
+        load_config(Settings, path, overrides={"collector": {}, "rig": {}}, environ={})
+    assert "\n" not in str(raised.value)  # one line
+
+
+def test_strict_values_still_take_toml_arrays_and_paths(tmp_path: Path) -> None:
+    path = tmp_path / "c.toml"
+    path.write_text('[collector]\ndata_dir = "d"\n[collector.grid]\nregion = [0, 0.2, 0, 0.2]\n')
+    env = {"SSVTP_COLLECTOR__AUTO_RESET": "true", "SSVTP_RIG__STAMP__FORCE_N": "25"}
+    settings = load_config(Settings, path, environ=env)
+    assert settings.collector.grid.region == (0.0, 0.2, 0.0, 0.2)
+    assert settings.collector.data_dir == Path("d") and settings.collector.auto_reset is True
+    assert settings.rig.stamp.force_n == 25.0
+
+
+def test_a_config_file_that_is_not_utf8_is_a_clear_error(tmp_path: Path) -> None:
+    path = tmp_path / "c.toml"
+    path.write_bytes(b"[collector]\nseed = 3 # caf\xe9\n")
+    with pytest.raises(ConfigError, match=r"not UTF-8 text .* byte 0xe9"):
         load_config(Settings, path, environ={})
 
 
