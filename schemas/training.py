@@ -21,7 +21,7 @@ import math
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 BackboneName = Literal["regnet_y_800mf", "regnet_y_400mf", "regnet_y_1_6gf", "resnet18", "tiny"]
 MANIFEST_FORMAT = "ssvtp-checkpoint/1"
@@ -190,11 +190,17 @@ class ModelSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     backbone: BackboneName
-    embed_dim: int
-    input_size: int
+    embed_dim: int = Field(ge=2, le=1024)
+    input_size: int = Field(ge=16, le=512)
     rotation_backbone: BackboneName | None = None
-    rotation_bins: int | None = None
-    rotation_hidden: int | None = None
+    rotation_bins: int | None = Field(None, ge=2, le=360)
+    rotation_hidden: int | None = Field(None, ge=8)
+
+    @model_validator(mode="after")
+    def _rotation_fields_need_its_backbone(self) -> ModelSpec:
+        if self.rotation_backbone is None and (self.rotation_bins or self.rotation_hidden):
+            raise ValueError("rotation_bins and rotation_hidden need a rotation_backbone")
+        return self
 
 
 class CheckpointDraft(BaseModel):

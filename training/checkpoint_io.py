@@ -72,39 +72,42 @@ def save_tensors(
     atomic_write_bytes(path, data)
 
 
-def check_safetensors_header(path: Path) -> dict[str, Any]:
-    """The parsed header of a safetensors file; refuses anything else, saying what it is."""
+def check_safetensors_header(path: Path, label: str | None = None) -> dict[str, Any]:
+    """The parsed header of a safetensors file; refuses anything else, saying what it is.
+
+    ``label`` names the file in messages instead of its path (for answers to HTTP clients)."""
+    what = label or str(path)
     try:
         size = path.stat().st_size
         with path.open("rb") as stream:
             head = stream.read(8)
             if head[:2] == b"PK":
                 raise CheckpointFormatError(
-                    f"{path} is a torch.save zip archive (pickle inside), not safetensors; "
+                    f"{what} is a torch.save zip archive (pickle inside), not safetensors; "
                     "refusing to load it because unpickling can execute code"
                 )
             if head[:1] == b"\x80":
                 raise CheckpointFormatError(
-                    f"{path} is a Python pickle, not safetensors; refusing to load it because "
+                    f"{what} is a Python pickle, not safetensors; refusing to load it because "
                     "unpickling can execute code"
                 )
             if len(head) < 8:
-                raise CheckpointFormatError(f"{path} is too short to be a safetensors file")
+                raise CheckpointFormatError(f"{what} is too short to be a safetensors file")
             (header_len,) = struct.unpack("<Q", head)
             if header_len > MAX_HEADER_BYTES or 8 + header_len > size:
                 raise CheckpointFormatError(
-                    f"{path} is not a safetensors file (header length {header_len} does not fit "
+                    f"{what} is not a safetensors file (header length {header_len} does not fit "
                     f"a file of {size} bytes)"
                 )
             raw = stream.read(header_len)
     except OSError as err:
-        raise CheckpointFormatError(f"cannot read {path}: {err}") from None
+        raise CheckpointFormatError(f"cannot read {what}: {err.strerror or err}") from None
     try:
         header = json.loads(raw)
     except (UnicodeDecodeError, json.JSONDecodeError):
-        raise CheckpointFormatError(f"{path} is not a safetensors file (bad header)") from None
+        raise CheckpointFormatError(f"{what} is not a safetensors file (bad header)") from None
     if not isinstance(header, dict):
-        raise CheckpointFormatError(f"{path} is not a safetensors file (header is not a map)")
+        raise CheckpointFormatError(f"{what} is not a safetensors file (header is not a map)")
     return header
 
 

@@ -8,18 +8,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
-from schemas.training import CheckpointManifest, EncoderConfig, RotationConfig
+import torch
+
+from schemas.training import CheckpointManifest
 from training.checkpoint_io import load_tensors
+from training.checkpoint_spec import ROTATION, build_network, check_network_files
 from training.models import Encoder
-from training.registry import (
-    LATEST,
-    MANIFEST,
-    RegistryError,
-    fetch,
-    parse_manifest,
-    verify_directory,
-)
+from training.registry import LATEST, MANIFEST, fetch, parse_manifest, verify_directory
 from training.rotation import RotationNet
 
 
@@ -36,33 +33,21 @@ def load_checkpoint_dir(directory: Path) -> LoadedCheckpoint:
     """Networks of a checkpoint directory (a fetched one, or a version in a registry)."""
     manifest = parse_manifest((directory / MANIFEST).read_bytes(), str(directory))
     verify_directory(directory, manifest)
-    spec = manifest.model
-    encoder_config = EncoderConfig(
-        backbone=spec.backbone, embed_dim=spec.embed_dim, input_size=spec.input_size
+    # every file holds exactly the tensors its network is built with, so loading cannot fail
+    check_network_files(directory, manifest, f"checkpoint {manifest.version}")
+    networks: dict[str, torch.nn.Module] = {}
+    for network, file_name in manifest.networks.items():
+        networks[network] = build_network(manifest.model, network)
+        networks[network].load_state_dict(load_tensors(directory / file_name))
+        networks[network].eval()
+    rotation = networks.get(ROTATION)
+    return LoadedCheckpoint(
+        manifest,
+        directory,
+        cast(Encoder, networks["vision"]),
+        cast(Encoder, networks["tactile"]),
+        cast(RotationNet, rotation) if rotation is not None else None,
     )
-
-    def weights(network: str) -> dict[str, object]:
-        if network not in manifest.networks:
-            raise RegistryError(f"checkpoint {manifest.version} has no {network} network")
-        return dict(load_tensors(directory / manifest.networks[network]))
-
-    vision = Encoder(encoder_config, "vision", init_weights=False)
-    tactile = Encoder(encoder_config, "tactile", init_weights=False)
-    vision.load_state_dict(weights("vision"))
-    tactile.load_state_dict(weights("tactile"))
-    rotation: RotationNet | None = None
-    if "rotation" in manifest.networks and spec.rotation_backbone is not None:
-        rotation_config = RotationConfig(
-            backbone=spec.rotation_backbone,
-            bins=spec.rotation_bins or 18,
-            hidden=spec.rotation_hidden or 256,
-        )
-        rotation = RotationNet(rotation_config, init_weights=False)
-        rotation.load_state_dict(weights("rotation"))
-    for net in (vision, tactile, rotation):
-        if net is not None:
-            net.eval()
-    return LoadedCheckpoint(manifest, directory, vision, tactile, rotation)
 
 
 def load_checkpoint(

@@ -19,9 +19,15 @@ upload with a draft manifest that lists every file's sha256 and size, write the 
 hashed as it arrives and refused on a mismatch or if it is not safetensors), commit. The commit
 takes the lock, picks the next number, writes ``manifest.json`` into the staging directory,
 renames it to ``vNNNN`` (atomic: a reader sees the whole version or none) and then replaces
-``latest``. A draft carries its training run's id: committing a run that is already published
-returns that version instead of making a second one (a trainer killed after publishing and
-restarted publishes nothing new).
+``latest``. The version is built in a fresh directory from exactly the manifest's files (hard
+links to what was verified), so nothing a racing upload leaves behind gets published, and only
+after every file's header matches the networks its model spec builds
+(:mod:`training.checkpoint_spec`). A draft carries its training run's id: committing a run that
+is already published returns that version instead of making a second one (a trainer killed
+after publishing and restarted publishes nothing new).
+
+Every file served or fetched from a registry directory is the regular file ``vNNNN/NAME`` itself
+(no symlink inside the registry is followed) with the size its manifest lists.
 
 Fetching (:func:`fetch`, from a directory or an ``http(s)://`` URL) copies a version into a
 local cache, verifying every file's size and sha256 against the manifest while it streams; any
@@ -69,6 +75,7 @@ from training.checkpoint_io import (
     save_tensors,
     sha256_file,
 )
+from training.checkpoint_spec import check_network_files, check_networks
 
 MANIFEST = "manifest.json"
 LATEST = "latest"
@@ -150,7 +157,7 @@ def copy_verified(
                 f"{name} from {where}: sha256 mismatch (manifest {expected.sha256[:16]}..., "
                 f"file {digest.hexdigest()[:16]}...); the file was altered or corrupted; refused"
             )
-        check_safetensors_header(destination)
+        check_safetensors_header(destination, label=f"{name} from {where}")
     except BaseException:
         destination.unlink(missing_ok=True)
         raise
@@ -193,17 +200,20 @@ class Registry:
         return resolved
 
     def manifest_bytes(self, version: str) -> bytes:
-        return (self.root / self.resolve(version) / MANIFEST).read_bytes()
+        resolved = self.resolve(version)
+        return confined_file(self.root, resolved, MANIFEST).read_bytes()
 
     def manifest(self, version: str) -> CheckpointManifest:
         resolved = self.resolve(version)
         return parse_manifest(self.manifest_bytes(resolved), f"{self.root}/{resolved}")
 
     def file_path(self, version: str, name: str) -> Path:
+        """The file ``name`` of ``version``: inside the registry, its manifest's size."""
         manifest = self.manifest(version)
-        if name not in manifest.files:
+        entry = manifest.files.get(name)
+        if entry is None:
             raise VersionNotFoundError(f"version {manifest.version} has no file {name!r}")
-        return self.root / manifest.version / name
+        return confined_file(self.root, manifest.version, name, entry.size)
 
     def listing(self) -> RegistryListing:
         summaries = [summarize(self.manifest(v)) for v in self.versions()]
@@ -214,6 +224,7 @@ class Registry:
     def begin(self, draft: CheckpointDraft) -> str:
         """Open an upload for ``draft``; returns its id. Its files go in :meth:`upload_dir`."""
         _check_names(draft)
+        check_networks(draft, "the draft")
         uploads = self.root / UPLOADS
         uploads.mkdir(parents=True, exist_ok=True)
         self._drop_stale_uploads(uploads)
@@ -242,40 +253,54 @@ class Registry:
             raise UploadError(f"{name!r} is not among the draft's files")
         directory = self.upload_dir(upload_id)
         part = directory / f".{name}.{secrets.token_hex(4)}.part"  # concurrent PUTs never mix
-        copy_verified(stream, part, draft.files[name], name, "the upload")
-        os.replace(part, directory / name)
+        try:
+            copy_verified(stream, part, draft.files[name], name, "the upload")
+            os.replace(part, directory / name)
+        except (OSError, SsvtpError):
+            if not (directory / ".draft.json").is_file():  # committed or expired meanwhile
+                raise UploadError(
+                    f"upload {upload_id} was committed or expired while {name} arrived"
+                ) from None
+            raise
         return draft.files[name]
 
     def commit(self, upload_id: str) -> CheckpointManifest:
         """Publish a complete upload as the next version and point ``latest`` at it."""
         draft = self.draft(upload_id)
         directory = self.upload_dir(upload_id)
-        for name, entry in draft.files.items():
-            path = directory / name
-            if not path.is_file():
-                raise UploadError(f"upload {upload_id} lacks {name}; upload it before committing")
-            if sha256_file(path) != (entry.sha256, entry.size):
-                raise ChecksumMismatchError(
-                    f"{name} in upload {upload_id} does not match its draft"
-                )
-            check_safetensors_header(path)
+        label = f"upload {upload_id}"
+        check_networks(draft, label)
         with self._locked():
             existing = self._version_of_run(draft.run_id)
             if existing is not None:
                 shutil.rmtree(directory, ignore_errors=True)
                 return existing
-            numbers = [int(v[1:]) for v in self.versions()]
-            version = f"v{(max(numbers) + 1) if numbers else 1:04d}"
-            manifest = CheckpointManifest(
-                **draft.model_dump(),
-                version=version,
-                created=datetime.now(UTC).isoformat(timespec="seconds"),
-            )
-            atomic_write_bytes(directory / MANIFEST, manifest.model_dump_json(indent=2).encode())
-            (directory / ".draft.json").unlink()
-            os.rename(directory, self.root / version)
+            staging = self.root / UPLOADS / f".commit-{secrets.token_hex(8)}"
+            staging.mkdir()
+            try:
+                for name, entry in draft.files.items():
+                    if not (directory / name).is_file():
+                        raise UploadError(f"{label} lacks {name}; upload it before committing")
+                    # this very file, whatever a PUT still running does to the upload later
+                    _link_or_copy(directory / name, staging / name)
+                    if sha256_file(staging / name) != (entry.sha256, entry.size):
+                        raise ChecksumMismatchError(f"{name} in {label} does not match its draft")
+                check_network_files(staging, draft, label)
+                numbers = [int(v[1:]) for v in self.versions()]
+                version = f"v{(max(numbers) + 1) if numbers else 1:04d}"
+                manifest = CheckpointManifest(
+                    **draft.model_dump(),
+                    version=version,
+                    created=datetime.now(UTC).isoformat(timespec="seconds"),
+                )
+                atomic_write_bytes(staging / MANIFEST, manifest.model_dump_json(indent=2).encode())
+                os.rename(staging, self.root / version)
+            except BaseException:
+                shutil.rmtree(staging, ignore_errors=True)
+                raise
             fsync_dir(self.root)
             atomic_write_bytes(self.root / LATEST, f"{version}\n".encode())
+        shutil.rmtree(directory, ignore_errors=True)
         return manifest
 
     def publish(
@@ -320,6 +345,31 @@ class Registry:
             with contextlib.suppress(OSError):
                 if now - entry.stat().st_mtime > STALE_UPLOAD_S:
                     shutil.rmtree(entry, ignore_errors=True)
+
+
+def confined_file(root: Path, version: str, name: str, size: int | None = None) -> Path:
+    """``root/version/name`` if it is a regular file reached without leaving through a
+    symlink (and, given ``size``, of that size); raises :class:`ChecksumMismatchError`."""
+    expected = root.resolve() / version / name
+    found = (root / version / name).resolve()
+    if found != expected or not found.is_file():
+        raise ChecksumMismatchError(
+            f"version {version}: {name} is not a regular file inside the registry (a symlink "
+            "or a special file); refused"
+        )
+    actual = found.stat().st_size
+    if size is not None and actual != size:
+        raise ChecksumMismatchError(
+            f"version {version}: {name}: size mismatch ({actual} bytes, manifest {size}); refused"
+        )
+    return found
+
+
+def _link_or_copy(source: Path, target: Path) -> None:
+    try:
+        os.link(source, target)
+    except OSError:  # a file system without hard links
+        shutil.copyfile(source, target)
 
 
 def summarize(manifest: CheckpointManifest) -> VersionSummary:
@@ -500,8 +550,15 @@ def verify_directory(directory: Path, manifest: CheckpointManifest) -> None:
     """Every file of ``manifest`` is in ``directory`` with its size and sha256, else raise."""
     for name, entry in manifest.files.items():
         path = directory / name
-        if not path.is_file():
+        if not path.exists():
             raise ChecksumMismatchError(f"{path} is missing (listed in the manifest)")
+        if path.resolve() != directory.resolve() / name or not path.is_file():
+            raise ChecksumMismatchError(f"{path} is a symlink or a special file; refused")
+        if path.stat().st_size != entry.size:
+            raise ChecksumMismatchError(
+                f"{path}: size mismatch ({path.stat().st_size} bytes, manifest {entry.size}); "
+                "refused"
+            )
         digest, size = sha256_file(path)
         if size != entry.size:
             raise ChecksumMismatchError(

@@ -87,3 +87,20 @@ def test_a_passive_task_this_build_lacks_says_so(
     _one_line_error(
         capsys, ["task", "classify", "--registry", str(registry)], "not available in this build"
     )
+
+
+def test_a_version_whose_files_do_not_match_its_spec_is_one_line(
+    registry: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import shutil
+
+    from schemas.training import CheckpointManifest
+
+    bad = tmp_path / "registry"
+    shutil.copytree(registry, bad)
+    manifest_path = bad / "v0001" / "manifest.json"
+    manifest = CheckpointManifest.model_validate_json(manifest_path.read_text())
+    spec = manifest.model.model_copy(update={"embed_dim": manifest.model.embed_dim * 2})
+    manifest_path.write_text(manifest.model_copy(update={"model": spec}).model_dump_json())
+    argv = ["task", "anomaly", "--registry", str(bad), "--checkpoint", "v0001"]
+    _one_line_error(capsys, [*argv, "--cache", str(tmp_path / "c")], "model spec builds")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import pickle
 import subprocess
 import sys
@@ -10,9 +11,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from schemas.training import CheckpointManifest
+from schemas.training import CheckpointManifest, FileEntry
 from ssvtp.cli import main as ssvtp_main
 from tests.training.conftest import REPO, publish_tiny, subprocess_env, tiny_networks
+from training.checkpoint_spec import CheckpointSpecError
 from training.loader import load_checkpoint
 from training.models import Encoder
 from training.registry import (
@@ -234,3 +236,128 @@ def test_a_pickle_in_place_of_a_network_is_refused(registry_dir: Path, tmp_path:
     with pytest.raises(CheckpointFormatError, match="pickle"):
         load_checkpoint(registry_dir, "v0001", tmp_path / "cache")
     assert not marker.exists()
+
+
+# --- what a registry serves and publishes ------------------------------------------------------
+
+
+def test_a_symlink_out_of_a_version_is_never_served(registry_dir: Path, tmp_path: Path) -> None:
+    publish_tiny(registry_dir)
+    secret = tmp_path / "passwd"
+    secret.write_bytes(b"root:x:0:0:root:/root:/bin/bash\n" * 40)
+    served = registry_dir / "v0001" / "vision.safetensors"
+    served.unlink()
+    served.symlink_to(secret)
+    registry = Registry(registry_dir)
+    with pytest.raises(ChecksumMismatchError, match="not a regular file inside the registry"):
+        registry.file_path("v0001", "vision.safetensors")
+    with pytest.raises(ChecksumMismatchError, match="symlink"):
+        fetch(registry_dir, "v0001", tmp_path / "cache")
+
+
+def _upload(
+    registry: Registry, networks: dict[str, dict[str, torch.Tensor]], **spec: object
+) -> str:
+    """An upload of ``networks`` whose draft's model spec is changed by ``spec``."""
+    import tempfile
+
+    from tests.training.conftest import draft_fields
+    from training.registry import write_networks
+
+    staging = Path(tempfile.mkdtemp())
+    draft = write_networks(staging, networks, draft_fields("run-x"))
+    draft = draft.model_copy(update={"model": draft.model.model_copy(update=spec)})
+    upload_id = registry.begin(draft)
+    for name in draft.files:
+        with (staging / name).open("rb") as stream:
+            registry.receive(upload_id, name, stream)
+    return upload_id
+
+
+def test_an_upload_that_does_not_match_its_model_spec_is_not_published(
+    registry_dir: Path,
+) -> None:
+    registry = Registry(registry_dir)
+    with pytest.raises(CheckpointSpecError, match="shape"):
+        registry.commit(_upload(registry, tiny_networks(), embed_dim=16))
+    networks = tiny_networks()
+    del networks["vision"]["backbone.fc.bias"]
+    with pytest.raises(CheckpointSpecError, match=r"lacks backbone\.fc\.bias"):
+        registry.commit(_upload(registry, networks))
+    assert registry.versions() == [] and registry.latest() is None
+
+
+def test_a_draft_without_networks_or_with_embed_dim_0_is_refused(registry_dir: Path) -> None:
+    from schemas.training import CheckpointDraft
+    from tests.training.conftest import draft_fields
+
+    fields = draft_fields("run-y")
+    empty = {"run_id": "run-y", "model": dict(fields.model), "networks": {}, "files": {}}
+    with pytest.raises(CheckpointSpecError, match="calls for the networks"):
+        Registry(registry_dir).begin(CheckpointDraft.model_validate(empty))
+    with pytest.raises(ValueError, match="embed_dim"):
+        CheckpointDraft.model_validate({**empty, "model": {**fields.model, "embed_dim": 0}})
+
+
+def test_a_header_claiming_a_huge_tensor_is_refused(registry_dir: Path, tmp_path: Path) -> None:
+    import json
+    import struct
+
+    registry = Registry(registry_dir)
+    upload_id = _upload(registry, tiny_networks())
+    target = registry.upload_dir(upload_id) / "vision.safetensors"
+    data = target.read_bytes()
+    (length,) = struct.unpack("<Q", data[:8])
+    header = json.loads(data[8 : 8 + length])
+    name = "backbone.fc.weight"
+    header[name]["shape"] = [40 * 1024**3 // 4, 1]  # 40 GB of float32, in a file of kilobytes
+    raw = json.dumps(header).encode()
+    forged = struct.pack("<Q", len(raw)) + raw + data[8 + length :]
+    draft = registry.draft(upload_id)
+    digest = hashlib.sha256(forged).hexdigest()
+    files = {**draft.files, "vision.safetensors": FileEntry(sha256=digest, size=len(forged))}
+    (registry.upload_dir(upload_id) / ".draft.json").write_text(
+        draft.model_copy(update={"files": files}).model_dump_json()
+    )
+    target.write_bytes(forged)
+    with pytest.raises(CheckpointSpecError, match=name):
+        registry.commit(upload_id)
+    assert registry.latest() is None
+
+
+def test_a_published_version_holds_exactly_its_manifests_files(registry_dir: Path) -> None:
+    registry = Registry(registry_dir)
+    upload_id = _upload(registry, tiny_networks())
+    # a PUT still streaming when the commit comes leaves its part file in the upload
+    (registry.upload_dir(upload_id) / ".vision.safetensors.1a2b3c4d.part").write_bytes(b"x" * 999)
+    manifest = registry.commit(upload_id)
+    held = sorted(p.name for p in (registry_dir / manifest.version).iterdir())
+    assert held == sorted([*manifest.files, "manifest.json"])
+
+
+def test_a_put_that_loses_the_race_with_its_commit_is_a_clear_refusal(registry_dir: Path) -> None:
+    import io
+
+    from training.registry import UploadError
+
+    registry = Registry(registry_dir)
+    upload_id = _upload(registry, tiny_networks())
+    name = "vision.safetensors"
+
+    class CommittedMidway(io.BytesIO):
+        """A body whose first read lets the commit of its upload happen, as a racing
+        client's would."""
+
+        committed = False
+
+        def read(self, size: int | None = -1) -> bytes:
+            if not self.committed:
+                self.committed = True
+                registry.commit(upload_id)
+            return super().read(size)
+
+    late = CommittedMidway((registry.upload_dir(upload_id) / name).read_bytes())
+    with pytest.raises(UploadError, match="committed or expired while vision"):
+        registry.receive(upload_id, name, late)
+    held = sorted(p.name for p in (registry_dir / "v0001").iterdir())
+    assert not [n for n in held if n.endswith(".part")]
