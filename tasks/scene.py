@@ -29,7 +29,7 @@ def scene_rig_config(preset: str, seed: int, base: RigConfig | None = None) -> R
     if seed < 0:
         raise TaskError(f"seed must be >= 0, got {seed}")
     base = base or RigConfig()
-    scene = SceneConfig(preset=preset, seed=seed)
+    scene = SceneConfig.model_validate({"preset": preset, "seed": seed})  # checked above
     sim = base.sim.model_copy(update={"scene": scene, "round_seed": seed})
     return base.model_copy(update={"sim": sim})
 

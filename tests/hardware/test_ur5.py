@@ -36,7 +36,8 @@ ORIGIN = (0.3, -0.25, 0.05)  # the fake's surface (base z 0.05) is the workspace
 
 
 def make_rig_config(**ur5: object) -> RigConfig:
-    return RigConfig(arm=UR5Config(host="ur5.fake", workspace_origin=ORIGIN, **ur5))
+    arm = UR5Config.model_validate({"host": "ur5.fake", "workspace_origin": ORIGIN, **ur5})
+    return RigConfig(arm=arm)
 
 
 def make_arm(robot: FakeUR5 | None = None, **ur5: object) -> tuple[UR5Arm, FakeUR5, RigConfig]:

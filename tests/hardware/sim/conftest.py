@@ -21,7 +21,7 @@ def rig_config(
 ) -> RigConfig:  # fmt: skip
     return RigConfig(
         sim=SimConfig(
-            scene=SceneConfig(preset=preset, seed=seed),
+            scene=SceneConfig.model_validate({"preset": preset, "seed": seed}),
             nuisance=nuisance or NuisanceConfig(),
             faults=faults or FaultConfig(),
         )

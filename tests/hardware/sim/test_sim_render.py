@@ -147,7 +147,9 @@ def test_camera_yaw_matches_rotated_yaw0(yaw_deg: float) -> None:
     Bilinear resampling of a cloth texture with a 4-7 px period costs ~3 levels by itself.
     """
     w = SimWorld(
-        RigConfig(sim={"scene": {"preset": "blouse_button", "seed": 0}, "nuisance": QUIET})
+        RigConfig.model_validate(
+            {"sim": {"scene": {"preset": "blouse_button", "seed": 0}, "nuisance": QUIET}}
+        )
     )
     feat = next(f for f in w.surface.features if f.kind == "button")
     t = math.radians(yaw_deg)
