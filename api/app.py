@@ -18,7 +18,8 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel
 
 from api import collector
-from api.errors import request_validation_handler
+from api.errors import document_error_bodies, request_validation_handler
+from api.guards import RequestGuard
 from collector.board import StatusBoard
 
 try:
@@ -43,9 +44,13 @@ def create_app(
     extra_routers: Sequence[APIRouter] = (),
     sse_poll_s: float = 0.25,
     sse_keepalive_s: float = 15.0,
+    allowed_hosts: Sequence[str] = (),
 ) -> FastAPI:
     """The HTTP app. ``extra_routers`` are mounted under ``/api/v1`` next to the collector's;
-    they can use :data:`api.auth.OperatorToken` for their state-changing routes."""
+    they can use :data:`api.auth.OperatorToken` for their state-changing routes. Every request
+    passes :class:`api.guards.RequestGuard` first (Host, token before body, body limits,
+    security headers); ``allowed_hosts`` are the host names it answers to besides IP
+    addresses and ``localhost``."""
     if not token:
         raise ValueError("the operator token must not be empty")
     app = FastAPI(
@@ -64,6 +69,7 @@ def create_app(
     )
     app.state.png_cache = collector.PngCache()
     app.add_exception_handler(RequestValidationError, request_validation_handler)
+    app.add_middleware(RequestGuard, token=token, allowed_hosts=allowed_hosts)
 
     api = APIRouter(prefix=API_PREFIX)
 
@@ -90,4 +96,5 @@ def create_app(
         def root() -> RedirectResponse:
             return RedirectResponse("/docs")
 
+    document_error_bodies(app)
     return app

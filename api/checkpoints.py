@@ -10,6 +10,7 @@ and refused on any mismatch, or when the file is not safetensors), then
 
 from __future__ import annotations
 
+import logging
 import tempfile
 from pathlib import Path
 from typing import Annotated
@@ -24,16 +25,15 @@ from api.auth import OperatorToken
 from api.errors import ERROR_RESPONSES, ErrorDetail
 from schemas.errors import SsvtpError
 from schemas.training import CheckpointDraft, CheckpointManifest, FileEntry, RegistryListing
-from training.registry import (
-    ChecksumMismatchError,
-    Registry,
-    UploadError,
-    VersionNotFoundError,
-)
+from training.registry import Registry, UploadError, VersionNotFoundError
 
+log = logging.getLogger(__name__)
 SPOOL_BYTES = 8 * 1024 * 1024  # uploads bigger than this spill from memory to a temp file
 NOT_FOUND: dict[int | str, dict[str, object]] = {
     404: {"model": ErrorDetail, "description": "no such version, file or upload"}
+}
+DAMAGED: dict[int | str, dict[str, object]] = {
+    500: {"model": ErrorDetail, "description": "the version's files on the server are damaged"}
 }
 REFUSED: dict[int | str, dict[str, object]] = {
     **ERROR_RESPONSES,
@@ -51,11 +51,22 @@ class UploadStarted(BaseModel):
     files: list[str]
 
 
-def _http_error(err: SsvtpError) -> HTTPException:
-    if isinstance(err, VersionNotFoundError):
-        return HTTPException(status.HTTP_404_NOT_FOUND, detail=str(err))
+def _not_found(detail: str) -> HTTPException:
+    return HTTPException(status.HTTP_404_NOT_FOUND, detail=detail)
+
+
+def _damaged(version: str, err: SsvtpError) -> HTTPException:
+    log.error("checkpoint version %s cannot be served: %s", version, err)
+    return HTTPException(
+        status.HTTP_500_INTERNAL_SERVER_ERROR,
+        f"checkpoint version {version} is damaged on this server",
+    )
+
+
+def _refused(err: SsvtpError) -> HTTPException:
+    """An upload refused: its messages name the upload and file, never a server path."""
     if isinstance(err, UploadError) and "unknown upload" in str(err):
-        return HTTPException(status.HTTP_404_NOT_FOUND, detail=str(err))
+        return _not_found(str(err))
     return HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=str(err))
 
 
@@ -68,25 +79,36 @@ def checkpoints_router(registry_root: Path) -> APIRouter:
     def list_versions() -> RegistryListing:
         return registry.listing()
 
-    @router.get("/{version}", response_model=CheckpointManifest, responses=NOT_FOUND)
-    def manifest(version: Version) -> CheckpointManifest:
+    def manifest_of(version: str) -> CheckpointManifest:
         try:
             return registry.manifest(version)
+        except VersionNotFoundError:
+            raise _not_found(f"no checkpoint version {version!r}") from None
         except SsvtpError as err:
-            raise _http_error(err) from None
+            raise _damaged(version, err) from None
+
+    @router.get("/{version}", response_model=CheckpointManifest, responses={**NOT_FOUND, **DAMAGED})
+    def manifest(version: Version) -> CheckpointManifest:
+        return manifest_of(version)
 
     @router.get(
         "/{version}/files/{name}",
-        responses={200: {"content": {"application/octet-stream": {}}}, **NOT_FOUND},
+        responses={
+            200: {"content": {"application/octet-stream": {}}, "description": "the file"},
+            **NOT_FOUND,
+            **DAMAGED,
+        },
         response_class=FileResponse,
     )
     def download(version: Version, name: FileName) -> FileResponse:
+        resolved = manifest_of(version)
+        entry = resolved.files.get(name)
+        if entry is None:
+            raise _not_found(f"checkpoint version {resolved.version} has no file {name!r}")
         try:
-            resolved = registry.manifest(version)
             path = registry.file_path(resolved.version, name)
         except SsvtpError as err:
-            raise _http_error(err) from None
-        entry = resolved.files[name]
+            raise _damaged(resolved.version, err) from None
         return FileResponse(
             path,
             media_type="application/octet-stream",
@@ -111,7 +133,7 @@ def checkpoints_router(registry_root: Path) -> APIRouter:
         try:
             upload_id = registry.begin(draft)
         except SsvtpError as err:
-            raise _http_error(err) from None
+            raise _refused(err) from None
         return UploadStarted(upload_id=upload_id, files=sorted(draft.files))
 
     @router.put("/uploads/{upload_id}/files/{name}", response_model=FileEntry, responses=REFUSED)
@@ -121,7 +143,7 @@ def checkpoints_router(registry_root: Path) -> APIRouter:
         try:
             draft = await run_in_threadpool(registry.draft, upload_id)
         except SsvtpError as err:
-            raise _http_error(err) from None
+            raise _refused(err) from None
         if name not in draft.files:
             raise HTTPException(
                 status.HTTP_422_UNPROCESSABLE_CONTENT, detail=f"{name!r} is not in the draft"
@@ -140,8 +162,8 @@ def checkpoints_router(registry_root: Path) -> APIRouter:
             spool.seek(0)
             try:
                 return await run_in_threadpool(registry.receive, upload_id, name, spool)  # type: ignore[arg-type]
-            except (ChecksumMismatchError, SsvtpError) as err:
-                raise _http_error(err) from None
+            except SsvtpError as err:
+                raise _refused(err) from None
 
     @router.post(
         "/uploads/{upload_id}/commit",
@@ -153,6 +175,6 @@ def checkpoints_router(registry_root: Path) -> APIRouter:
         try:
             return registry.commit(upload_id)
         except SsvtpError as err:
-            raise _http_error(err) from None
+            raise _refused(err) from None
 
     return router

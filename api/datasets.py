@@ -8,24 +8,49 @@ Shard ETags are the sha256 from the manifest (strong: byte-identical content), s
 resume with ``If-Range`` and skip with ``If-None-Match``. Invalid or unsatisfiable ranges get 416.
 The archive of a version is a tar laid out from the files (:mod:`dataset.archive`): exact
 Content-Length, deterministic bytes, single-range requests for resuming, nothing buffered.
+
+Memory is bounded per download (one read of at most 1 MiB in flight, the file opened only for
+that read) and in total: at most ``max_downloads`` shard or archive downloads run at once, the
+next one gets 503 with ``Retry-After``; a slot is freed the moment its client disconnects.
+Errors name the version and the manifest entry, never a path on the server.
 """
 
 from __future__ import annotations
 
+import logging
 import re
+import threading
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
+import anyio
 from fastapi import APIRouter, Header, HTTPException, Request, Response, status
-from fastapi.responses import FileResponse, StreamingResponse
+from fastapi.responses import FileResponse
 from pydantic import BaseModel
+from starlette.types import Receive, Scope, Send
 
-from dataset.archive import ArchivePlan, archive_root, plan_archive
+from api.errors import ErrorDetail
+from dataset.archive import ArchivePlan, FileRegion, archive_root, plan_archive
 from dataset.errors import DatasetError, VersionNotFoundError
 from dataset.manifest import MANIFEST_NAME, Manifest
 from dataset.versions import DatasetStore
 
 FILE_CHUNK = 1024 * 1024  # Starlette's 64 KiB default costs half the throughput on loopback
+MAX_DOWNLOADS = 32  # at once, shards and archives together: at most ~1 MiB in memory each
+RETRY_AFTER_S = 5
+_RANGE_NUMBER_DIGITS = 19  # a byte offset past 2^63 is no offset (and int() of 5000 digits raises)
+
+log = logging.getLogger(__name__)
+NOT_FOUND: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorDetail, "description": "no such version, or the name is not in it"}
+}
+BUSY: dict[int | str, dict[str, Any]] = {
+    503: {"model": ErrorDetail, "description": "too many downloads at once; see Retry-After"}
+}
+DAMAGED: dict[int | str, dict[str, Any]] = {
+    500: {"model": ErrorDetail, "description": "the version's files on the server are damaged"}
+}
 
 
 class VersionSummary(BaseModel):
@@ -40,11 +65,92 @@ class VersionSummary(BaseModel):
     test_rounds: list[int]
 
 
-class _BigChunkFile(FileResponse):
+class DownloadSlots:
+    """How many downloads may stream at once; each holds one slot until it ends or drops."""
+
+    def __init__(self, limit: int) -> None:
+        self.limit = limit
+        self._free = threading.BoundedSemaphore(limit)
+
+    def take(self) -> None:
+        if not self._free.acquire(blocking=False):
+            raise HTTPException(
+                status.HTTP_503_SERVICE_UNAVAILABLE,
+                f"{self.limit} downloads are running; retry in a few seconds (downloads resume "
+                "with Range)",
+                headers={"Retry-After": str(RETRY_AFTER_S)},
+            )
+
+    def give_back(self) -> None:
+        self._free.release()
+
+
+class _SlotFile(FileResponse):
+    """A shard download that gives its slot back however it ends (Starlette closes the file
+    when the client goes away)."""
+
     chunk_size = FILE_CHUNK
 
+    def __init__(self, path: Path, slots: DownloadSlots, **kwargs: Any) -> None:
+        super().__init__(path, **kwargs)
+        self._slots = slots
 
-_RANGE_SPEC = re.compile(r"^\s*(\d*)\s*-\s*(\d*)\s*$")
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        try:
+            await super().__call__(scope, receive, send)
+        finally:
+            self._slots.give_back()
+
+
+class _ArchiveStream(Response):
+    """The bytes [start, end) of an archive, one read at a time; the stream stops the moment
+    the client disconnects, holding nothing open (each read opens and closes its file)."""
+
+    def __init__(
+        self,
+        plan: ArchivePlan,
+        start: int,
+        end: int,
+        slots: DownloadSlots,
+        status_code: int,
+        headers: dict[str, str],
+    ) -> None:
+        super().__init__(status_code=status_code, headers=headers, media_type="application/x-tar")
+        self._plan, self._start, self._end, self._slots = plan, start, end, slots
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        try:
+            async with anyio.create_task_group() as group:
+
+                async def watch_for_disconnect() -> None:
+                    while (await receive())["type"] != "http.disconnect":
+                        pass
+                    group.cancel_scope.cancel()
+
+                group.start_soon(watch_for_disconnect)
+                await self._stream(send)
+                group.cancel_scope.cancel()
+        finally:
+            self._slots.give_back()
+
+    async def _stream(self, send: Send) -> None:
+        await send(
+            {"type": "http.response.start", "status": self.status_code, "headers": self.raw_headers}
+        )
+        for piece in self._plan.pieces(self._start, self._end):
+            body = (
+                await anyio.to_thread.run_sync(piece.read)
+                if isinstance(piece, FileRegion)
+                else piece
+            )
+            await send({"type": "http.response.body", "body": body, "more_body": True})
+            del body  # a dropped stream's frames may outlive it: they keep no data
+        await send({"type": "http.response.body", "body": b"", "more_body": False})
+
+
+_RANGE_SPEC = re.compile(
+    rf"^\s*(\d{{0,{_RANGE_NUMBER_DIGITS}}})\s*-\s*(\d{{0,{_RANGE_NUMBER_DIGITS}}})\s*$"
+)
 
 
 def parse_ranges(header: str, size: int) -> list[tuple[int, int]] | None:
@@ -99,11 +205,42 @@ def _unsatisfiable(size: int) -> Response:
     )
 
 
-def dataset_router(data_dir: Path) -> APIRouter:
+def _damaged(manifest_id: str, err: Exception) -> HTTPException:
+    log.error("dataset version %s cannot be served: %s", manifest_id, err)
+    return HTTPException(
+        status.HTTP_500_INTERNAL_SERVER_ERROR,
+        f"dataset version {manifest_id} is damaged on this server; its operator should run "
+        f"`ssvtp dataset verify {manifest_id}`",
+    )
+
+
+def _get_and_head(
+    router: APIRouter,
+    path: str,
+    endpoint: Callable[..., Response],
+    name: str,
+    summary: str,
+    responses: dict[int | str, dict[str, Any]],
+) -> None:
+    """One endpoint as a GET and a HEAD operation, each with its own OpenAPI operation id."""
+    for method in ("GET", "HEAD"):
+        router.add_api_route(
+            path,
+            endpoint,
+            methods=[method],
+            operation_id=f"{method.lower()}_{name}",
+            summary=summary,
+            response_class=Response,
+            responses=responses,
+        )
+
+
+def dataset_router(data_dir: Path, max_downloads: int = MAX_DOWNLOADS) -> APIRouter:
     """The routes serving the versions of ``data_dir`` (mount under /api/v1)."""
     store = DatasetStore(data_dir)
     router = APIRouter(prefix="/datasets", tags=["datasets"])
     cache: dict[str, tuple[int, Manifest]] = {}
+    slots = DownloadSlots(max_downloads)
 
     def manifest_of(version: str) -> Manifest:
         try:
@@ -120,7 +257,7 @@ def dataset_router(data_dir: Path) -> APIRouter:
         except (VersionNotFoundError, FileNotFoundError):
             raise _not_found(f"no dataset version {version!r}") from None
         except DatasetError as err:  # a manifest that fails its own hash is not served
-            raise HTTPException(status.HTTP_500_INTERNAL_SERVER_ERROR, str(err)) from err
+            raise _damaged(version, err) from None
 
     @router.get("", response_model=list[VersionSummary], summary="dataset versions")
     def list_versions() -> list[VersionSummary]:
@@ -139,22 +276,16 @@ def dataset_router(data_dir: Path) -> APIRouter:
             for m in store.manifests()
         ]
 
-    @router.get("/{version}", response_model=Manifest, summary="a version's manifest")
+    @router.get(
+        "/{version}",
+        response_model=Manifest,
+        summary="a version's manifest",
+        responses={**NOT_FOUND, **DAMAGED},
+    )
     def get_manifest(version: str) -> Manifest:
         """``latest`` names the newest version; the answer always carries the concrete id."""
         return manifest_of(version)
 
-    @router.api_route(
-        "/{version}/files/{path:path}",
-        methods=["GET", "HEAD"],
-        summary="one file of a version (Range, ETag)",
-        responses={
-            206: {"description": "partial content"},
-            304: {"description": "unchanged (If-None-Match)"},
-            404: {"description": "no such version, or the name is not in its manifest"},
-            416: {"description": "invalid or unsatisfiable Range"},
-        },
-    )
     def get_file(
         version: str,
         path: str,
@@ -169,29 +300,38 @@ def dataset_router(data_dir: Path) -> APIRouter:
             raise _not_found(f"{path!r} is not a file of dataset version {manifest.id}")
         size = file.stat().st_size
         if size != entry.bytes:
-            raise HTTPException(
-                status.HTTP_500_INTERNAL_SERVER_ERROR,
-                f"{path} on the server does not match the manifest; the operator should run "
-                "`ssvtp dataset verify`",
-            )
+            raise _damaged(manifest.id, DatasetError(f"{path}: {size} bytes, not {entry.bytes}"))
         headers = {"ETag": entry.etag, "Cache-Control": "public, max-age=31536000, immutable"}
         if _etag_matches(if_none_match, entry.etag):
             return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers=headers)
         if range_header is not None and parse_ranges(range_header, size) is None:
             return _unsatisfiable(size)
-        return _BigChunkFile(
+        slots.take()
+        return _SlotFile(
             file,
+            slots,
             headers=headers,
             media_type="application/octet-stream",
             filename=Path(path).name,
         )
 
-    @router.api_route(
-        "/{version}/archive.tar",
-        methods=["GET", "HEAD"],
-        summary="the whole version as a tar, streamed",
-        responses={206: {"description": "partial content"}, 416: {"description": "bad Range"}},
+    _get_and_head(
+        router,
+        "/{version}/files/{path:path}",
+        get_file,
+        "dataset_file",
+        "one file of a version (Range, ETag)",
+        {
+            200: {"content": {"application/octet-stream": {}}, "description": "the file"},
+            206: {"content": {"application/octet-stream": {}}, "description": "a byte range"},
+            304: {"description": "unchanged (If-None-Match)"},
+            416: {"description": "invalid or unsatisfiable Range"},
+            **NOT_FOUND,
+            **DAMAGED,
+            **BUSY,
+        },
     )
+
     def get_archive(
         version: str,
         request: Request,
@@ -203,7 +343,7 @@ def dataset_router(data_dir: Path) -> APIRouter:
         try:
             plan: ArchivePlan = plan_archive(store, manifest)
         except DatasetError as err:
-            raise HTTPException(status.HTTP_500_INTERNAL_SERVER_ERROR, str(err)) from err
+            raise _damaged(manifest.id, err) from None
         etag = f'"tar-{manifest.id}"'
         name = f"{archive_root(manifest)}.tar"
         headers = {
@@ -227,12 +367,25 @@ def dataset_router(data_dir: Path) -> APIRouter:
         headers["Content-Length"] = str(end - start)
         if request.method == "HEAD":
             return Response(status_code=code, headers=headers)
-        return StreamingResponse(
-            plan.iter_bytes(start, end),  # a sync iterator: Starlette reads it in a thread
-            status_code=code,
-            headers=headers,
-            media_type="application/x-tar",
-        )
+        slots.take()
+        return _ArchiveStream(plan, start, end, slots, code, headers)
+
+    _get_and_head(
+        router,
+        "/{version}/archive.tar",
+        get_archive,
+        "dataset_archive",
+        "the whole version as a tar, streamed",
+        {
+            200: {"content": {"application/x-tar": {}}, "description": "the archive"},
+            206: {"content": {"application/x-tar": {}}, "description": "partial content"},
+            304: {"description": "unchanged (If-None-Match)"},
+            416: {"description": "invalid or unsatisfiable Range"},
+            **NOT_FOUND,
+            **DAMAGED,
+            **BUSY,
+        },
+    )
 
     return router
 

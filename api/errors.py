@@ -5,8 +5,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from fastapi import Request
+from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 
@@ -81,3 +82,51 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
     401: {"model": ErrorDetail, "description": "the operator token is missing or wrong"},
     422: {"model": ValidationProblem, "description": "the request is malformed"},
 }
+
+
+STATE_CHANGING = ("post", "put", "patch", "delete")
+_SCHEMAS = "#/components/schemas/"
+
+
+def document_error_bodies(app: FastAPI) -> None:
+    """Make ``/openapi.json`` say what the server really answers: the 422 body is
+    :class:`ValidationProblem` (not FastAPI's default), every route can answer 400 (a host
+    name it does not serve, :mod:`api.guards`), and every state-changing one 401 and 413."""
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        schema = get_openapi(
+            title=app.title, version=app.version, description=app.description, routes=app.routes
+        )
+        components = schema.setdefault("components", {}).setdefault("schemas", {})
+        for model in (ValidationProblem, ErrorDetail):
+            found = model.model_json_schema(ref_template=_SCHEMAS + "{model}")
+            components.update(found.pop("$defs", {}))
+            components[model.__name__] = found
+
+        def error(model: type[BaseModel], description: str) -> dict[str, Any]:
+            ref = {"$ref": _SCHEMAS + model.__name__}
+            return {"description": description, "content": {"application/json": {"schema": ref}}}
+
+        for methods in schema.get("paths", {}).values():
+            for method, operation in methods.items():
+                answers = operation.setdefault("responses", {})
+                if "422" in answers:
+                    answers["422"] = error(ValidationProblem, "the request is malformed")
+                answers.setdefault(
+                    "400", error(ErrorDetail, "the Host header names no host this server answers")
+                )
+                if method in STATE_CHANGING:
+                    answers.setdefault(
+                        "401", error(ErrorDetail, "the operator token is missing or wrong")
+                    )
+                    answers.setdefault(
+                        "413", error(ErrorDetail, "the body is larger than this route takes")
+                    )
+        for unused in ("HTTPValidationError", "ValidationError"):
+            components.pop(unused, None)
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]

@@ -38,7 +38,10 @@ from dataset.manifest import (
 from dataset.versions import DatasetStore
 
 BLOCK = 512
-READ_SIZE = 4 * 1024 * 1024  # per thread hop of the streamed archive: fewer hops, more MB/s
+# One read of a streamed archive: what a connection holds in memory at a time, and a thread hop
+# each; 1 MiB measured 0.67x nginx at 16 clients against 0.74x for 4 MiB (BENCHMARKS.md), and
+# 4 MiB per slow reader is what grew the server by a gigabyte under 200 of them.
+READ_SIZE = 1024 * 1024
 CARD_NAME = "DATASET_CARD.md"
 
 
@@ -49,6 +52,24 @@ class Segment:
     length: int
 
 
+@dataclass(frozen=True)
+class FileRegion:
+    """``length`` bytes of ``path`` from ``offset``: read by :meth:`read`, which opens and
+    closes the file, so a stream dropped between two reads holds no descriptor."""
+
+    path: Path
+    offset: int
+    length: int
+
+    def read(self) -> bytes:
+        with self.path.open("rb") as f:
+            f.seek(self.offset)
+            piece = f.read(self.length)
+        if len(piece) != self.length:
+            raise IntegrityError(f"{self.path} is shorter than its manifest says")
+        return piece
+
+
 class ArchivePlan:
     """The byte layout of one tar archive."""
 
@@ -56,9 +77,8 @@ class ArchivePlan:
         self.segments = list(segments)
         self.size = sum(s.length for s in self.segments)
 
-    def iter_bytes(self, start: int = 0, end: int | None = None) -> Iterator[bytes]:
-        """The bytes [start, end) in pieces of at most READ_SIZE; a file that shrank since the
-        plan was made raises, so a client never gets a silently short member."""
+    def pieces(self, start: int = 0, end: int | None = None) -> Iterator[bytes | FileRegion]:
+        """The bytes [start, end) as in-memory pieces and file regions of at most READ_SIZE."""
         end = self.size if end is None else end
         offset = 0
         for segment in self.segments:
@@ -71,15 +91,14 @@ class ArchivePlan:
                 yield segment.data[lo - seg_start : hi - seg_start]
                 continue
             assert segment.path is not None
-            with segment.path.open("rb") as f:
-                position = lo - seg_start
-                f.seek(position)
-                while position < hi - seg_start:
-                    piece = f.read(min(READ_SIZE, hi - seg_start - position))
-                    if not piece:
-                        raise IntegrityError(f"{segment.path} is shorter than its manifest says")
-                    position += len(piece)
-                    yield piece
+            for position in range(lo - seg_start, hi - seg_start, READ_SIZE):
+                yield FileRegion(segment.path, position, min(READ_SIZE, hi - seg_start - position))
+
+    def iter_bytes(self, start: int = 0, end: int | None = None) -> Iterator[bytes]:
+        """The bytes [start, end); a file that shrank since the plan was made raises, so a
+        client never gets a silently short member."""
+        for piece in self.pieces(start, end):
+            yield piece.read() if isinstance(piece, FileRegion) else piece
 
 
 def archive_root(manifest: Manifest) -> str:

@@ -44,6 +44,11 @@ class HttpConfig(BaseModel):
     webhook_url: str | None = Field(
         None, description="POSTed a JSON message on every prompt and fault (e.g. a chat webhook)"
     )
+    allowed_hosts: tuple[str, ...] = Field(
+        (),
+        description="host names the server answers to besides IP addresses and localhost "
+        "(e.g. 'rig.lab.example'); others get 400, which stops DNS rebinding. '*' allows any",
+    )
 
 
 class CollectorConfig(BaseModel):

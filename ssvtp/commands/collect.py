@@ -95,7 +95,9 @@ def run(args: argparse.Namespace) -> int:
     from api.datasets import dataset_router
 
     routers = [dataset_router(config.data_dir), checkpoints_router(config.data_dir / "checkpoints")]
-    app = create_app(token=token, board=board, extra_routers=routers)
+    app = create_app(
+        token=token, board=board, extra_routers=routers, allowed_hosts=config.http.allowed_hosts
+    )
     server = start_server(app, config.http.host, config.http.port)
     url = f"http://{config.http.host}:{server.port}/"
     print(f"ssvtp collect: operator page {url}", flush=True)

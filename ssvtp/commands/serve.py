@@ -20,6 +20,14 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--data", type=Path, default=Path("data"), help="data directory")
     parser.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=8766, help="port (0 picks a free one)")
+    parser.add_argument(
+        "--allowed-host",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="a host name to answer to besides IP addresses and localhost (repeatable; the "
+        "mirror's public name behind a proxy, say)",
+    )
     parser.set_defaults(handler=run)
 
 
@@ -41,7 +49,9 @@ def run(args: argparse.Namespace) -> int:
         raise SsvtpError(f"{args.data} is not a directory")
     token, _ = ensure_token(args.data)  # state-changing routes (publishing) need it
     server = start_server(
-        create_app(token=token, extra_routers=routers(args.data)), args.host, args.port
+        create_app(token=token, extra_routers=routers(args.data), allowed_hosts=args.allowed_host),
+        args.host,
+        args.port,
     )
     print(f"ssvtp serve: {server.url}/api/v1/datasets (data {args.data})", flush=True)
     stop = threading.Event()

@@ -142,7 +142,9 @@ def test_if_none_match_gives_304(client: httpx.Client, manifest: Manifest) -> No
 def _raw_get(server: RunningServer, target: str) -> int:
     """Send the request target exactly as written (clients normalise '..' away)."""
     with socket.create_connection(("127.0.0.1", server.port), timeout=5) as sock:
-        sock.sendall(f"GET {target} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n".encode())
+        sock.sendall(
+            f"GET {target} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n".encode()
+        )
         reply = b""
         while chunk := sock.recv(65536):
             reply += chunk
