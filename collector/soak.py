@@ -1,7 +1,7 @@
 """Kill soak: SIGKILL a real ``ssvtp collect`` process at random moments and check the shards.
 
-Used by the crash test (a few dozen kills) and by ``ops/soak_kill.py`` (hundreds). After the
-kills, one last run collects to the target; then every sample the runs reported as acknowledged
+Used by the crash test (a few dozen kills) and by ``ops/soak/kill_soak.py`` (hundreds). After
+the kills, one last run collects to the target; then every sample the runs reported as acknowledged
 must be stored exactly once, no grid point of a round twice, and every shard finished and
 readable by the indexed reader.
 """
@@ -151,21 +151,30 @@ def run_kill_soak(
     return report
 
 
+def check_shard(path: Path) -> tuple[list[str], str | None]:
+    """The sample ids of a finished shard, and what is wrong with it (None: nothing): it must
+    read through its index and by a CRC-checked linear scan, and both must agree."""
+    try:
+        with path.open("rb") as f:
+            reader = make_reader(f)
+            indexed = sum(1 for _ in reader.iter_messages(topics=[TOPIC_SAMPLE]))
+        scan = scan_shard(path, keep_payloads=False, validate_crcs=True)
+    except Exception as err:  # a finished shard must read; say which one did not
+        return [], f"{path.name}: {err}"
+    ids = [s.record.sample_id for s in scan.samples]
+    if not scan.finished or len(scan.samples) != indexed:
+        return ids, f"{path.name}: indexed {indexed}, scanned {len(scan.samples)}"
+    return ids, None
+
+
 def _check_shards(shard_dir: Path, report: SoakReport) -> None:
     report.unfinished_left = len(list(shard_dir.glob(f"*{INPROGRESS_SUFFIX}")))
     for path in sorted(shard_dir.glob("*.mcap")):
         report.shards += 1
-        try:
-            with path.open("rb") as f:
-                reader = make_reader(f)
-                indexed = sum(1 for _ in reader.iter_messages(topics=[TOPIC_SAMPLE]))
-            scan = scan_shard(path, keep_payloads=False, validate_crcs=True)
-        except Exception as err:  # a finished shard must read; say which one did not
-            report.unreadable.append(f"{path.name}: {err}")
-            continue
-        if not scan.finished or len(scan.samples) != indexed:
-            report.unreadable.append(f"{path.name}: indexed {indexed}, scanned {len(scan.samples)}")
-        report.stored.extend(s.record.sample_id for s in scan.samples)
+        ids, problem = check_shard(path)
+        if problem is not None:
+            report.unreadable.append(problem)
+        report.stored.extend(ids)
     index = load_index(shard_dir)
     for state in index.rounds.values():
         if state.done & state.skipped:

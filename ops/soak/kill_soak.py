@@ -1,6 +1,6 @@
 """Long kill soak of the collector on the sim rig: hundreds of SIGKILLs, then verify the shards.
 
-    .venv/bin/python ops/soak/kill_soak.py --kills 300 --target 1500 [--keep DIR] [--json]
+    .venv/bin/python ops/soak/kill_soak.py --kills 500 [--target N] [--keep DIR] [--json]
 
 Exits 0 only when nothing acknowledged was lost or duplicated and every shard is finished and
 readable. Results go into BENCHMARKS.md ("Kill soak").
@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -37,7 +38,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawTextHelpFormatter
     )
-    parser.add_argument("--kills", type=int, default=300)
+    parser.add_argument("--kills", type=int, default=500)
     parser.add_argument(
         "--target",
         type=int,
@@ -54,7 +55,12 @@ def main() -> int:
     config = work / "collector.toml"
     target = args.target or 30 * args.kills
     config.write_text(CONFIG.format(data=data, target=target))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    import machine  # the bench scripts' one description of the machine
+
+    at_start = machine.describe()
     report = run_kill_soak(config, data, kills=args.kills, seed=args.seed, final_timeout_s=1800)
+    load_at_end = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     if args.json:
         print(
             json.dumps(
@@ -73,12 +79,15 @@ def main() -> int:
                     "seconds": round(report.seconds, 1),
                     "early_finish": report.early_finish,
                     "target": target,
+                    "machine_at_start": at_start,
+                    "load_average_at_end": load_at_end,
                     "ok": report.ok,
                 },
                 indent=2,
             )
         )
     else:
+        print(f"machine: {at_start}; load average at the end {load_at_end}")
         print(report.summary())
         for problem in report.unreadable:
             print("  problem:", problem)
