@@ -220,9 +220,19 @@ def _get_and_head(
     endpoint: Callable[..., Response],
     name: str,
     summary: str,
-    responses: dict[int | str, dict[str, Any]],
+    media_type: str,
 ) -> None:
-    """One endpoint as a GET and a HEAD operation, each with its own OpenAPI operation id."""
+    """One download endpoint as a GET and a HEAD operation, each with its own OpenAPI
+    operation id, and the answers it gives."""
+    responses: dict[int | str, dict[str, Any]] = {
+        200: {"content": {media_type: {}}, "description": "all of it"},
+        206: {"content": {media_type: {}}, "description": "the byte range asked for"},
+        304: {"description": "unchanged (If-None-Match)"},
+        416: {"description": "invalid or unsatisfiable Range"},
+        **NOT_FOUND,
+        **DAMAGED,
+        **BUSY,
+    }
     for method in ("GET", "HEAD"):
         router.add_api_route(
             path,
@@ -321,15 +331,7 @@ def dataset_router(data_dir: Path, max_downloads: int = MAX_DOWNLOADS) -> APIRou
         get_file,
         "dataset_file",
         "one file of a version (Range, ETag)",
-        {
-            200: {"content": {"application/octet-stream": {}}, "description": "the file"},
-            206: {"content": {"application/octet-stream": {}}, "description": "a byte range"},
-            304: {"description": "unchanged (If-None-Match)"},
-            416: {"description": "invalid or unsatisfiable Range"},
-            **NOT_FOUND,
-            **DAMAGED,
-            **BUSY,
-        },
+        "application/octet-stream",
     )
 
     def get_archive(
@@ -376,15 +378,7 @@ def dataset_router(data_dir: Path, max_downloads: int = MAX_DOWNLOADS) -> APIRou
         get_archive,
         "dataset_archive",
         "the whole version as a tar, streamed",
-        {
-            200: {"content": {"application/x-tar": {}}, "description": "the archive"},
-            206: {"content": {"application/x-tar": {}}, "description": "partial content"},
-            304: {"description": "unchanged (If-None-Match)"},
-            416: {"description": "invalid or unsatisfiable Range"},
-            **NOT_FOUND,
-            **DAMAGED,
-            **BUSY,
-        },
+        "application/x-tar",
     )
 
     return router

@@ -6,7 +6,9 @@ the headless build we use), so this talks V4L2 directly and reproduces what it d
 - the device is found by its serial, which udev puts in the ``/dev/v4l/by-id`` link name
   (``usb-Facebook_DIGIT_D20001-video-index0``; ``index0`` is the capture node);
 - QVGA: the sensor streams 320 wide x 240 high;
-- the LED intensity is the UVC zoom control (``CAP_PROP_ZOOM``);
+- the LED intensity is the UVC zoom control (``CAP_PROP_ZOOM``), encoded as digit-interface
+  0.2.1's ``set_intensity`` does: one nibble per LED colour (R, G, B), ``i<<8 | i<<4 | i``, so
+  15 is 4095 (its default); a bare 0-15 would light the blue LED alone on firmware >= 200;
 - orientation: ``digit_interface.Digit.get_frame()`` does ``cv2.transpose`` then
   ``cv2.flip(frame, 0)``, i.e. a 90 degree counter-clockwise rotation, giving 320 rows x 240
   columns. We do exactly that, so our frames line up with the public SSVTP/TVL tactile images and
@@ -79,6 +81,11 @@ def find_digit(serial: str, by_id_dir: str | os.PathLike[str]) -> str:
     return os.path.realpath(link)
 
 
+def led_control_value(intensity: int) -> int:
+    """The ``CAP_PROP_ZOOM`` value for all three LEDs at ``intensity`` (0-15)."""
+    return intensity << 8 | intensity << 4 | intensity
+
+
 def orient_and_convert(bgr: Image) -> Image:
     """Sensor frame (240, 320, 3) BGR -> the project's (320, 240, 3) RGB, as digit-interface."""
     if bgr.shape != (SENSOR_HEIGHT, SENSOR_WIDTH, 3):
@@ -129,7 +136,9 @@ class DigitSensor(TactileSensor):
                     # The DIGIT reports its frame interval; anything within 1 fps is the mode.
                     PropertySetting(cv2.CAP_PROP_FPS, "fps", float(self._config.fps), 1.0),
                     PropertySetting(
-                        cv2.CAP_PROP_ZOOM, "LED intensity (zoom)", self._config.led_intensity
+                        cv2.CAP_PROP_ZOOM,
+                        "LED intensity (zoom)",
+                        led_control_value(self._config.led_intensity),
                     ),
                 ],
                 self._what,

@@ -14,7 +14,17 @@ Facts of ur_rtde this driver is built around:
 - motions are sent asynchronously and polled at the RTDE rate, so a protective stop during a move
   is seen while it happens, not only when a blocking call returns;
 - a CB3 estimates the TCP force from joint currents: noisy and offset, hence ``zeroFtSensor``
-  off contact, an exponential filter and a hard upper bound on the raw value.
+  off contact, an exponential filter and a hard upper bound on the raw value;
+- the control interface reconnects and resends a command by itself when its send fails (it
+  raises only if that reconnect fails), so any command, a velocity included, may reach the
+  robot after a link drop: nothing here relies on a command *not* being resent. What bounds a
+  resent ``speedL`` is the descent loop itself, which polls force, safety and the link every
+  control period and stops at the force threshold (or raises);
+- ``reuploadScript()`` and ``reconnect()`` return once the control script is sent, before it
+  runs: :meth:`UR5Arm._await_script` polls ``isProgramRunning()`` before the next command;
+- ``DashboardClient.unlockProtectiveStop()`` raises ``RuntimeError`` for any reply but
+  "Protective stop releasing", which the controller refuses for 5 s after a stop: it is retried
+  until a deadline.
 
 Frames: the workspace frame's axes are parallel to the robot base frame and its origin sits at
 ``UR5Config.workspace_origin`` there. A straight-down tool with yaw ``psi`` has the orientation
@@ -71,6 +81,8 @@ ARRIVAL_YAW_TOL = 0.002
 STEADY_STEP = 0.00001
 # The controller refuses to unlock a protective stop for 5 s after it happened.
 UNLOCK_WINDOW_S = 8.0
+UNLOCK_RETRY_S = 0.5
+SCRIPT_START_TIMEOUT_S = 5.0  # from a script upload to the program running
 RECONNECT_BACKOFF_S = 0.5
 
 
@@ -88,14 +100,20 @@ class ForceLimitError(HardwareError):
 
 class RTDEControl(Protocol):
     def moveL(  # noqa: N802 - ur_rtde's spelling
-        self, pose: Sequence[float], speed: float, acceleration: float, asynchronous: bool
+        self,
+        pose: Sequence[float],
+        speed: float = 0.25,
+        acceleration: float = 1.2,
+        asynchronous: bool = False,
     ) -> bool: ...
 
-    def speedL(self, xd: Sequence[float], acceleration: float, time: float) -> bool: ...  # noqa: N802
+    def speedL(  # noqa: N802
+        self, xd: Sequence[float], acceleration: float = 0.25, time: float = 0.0
+    ) -> bool: ...
 
-    def speedStop(self, a: float) -> object: ...  # noqa: N802 - void in some ur_rtde versions
+    def speedStop(self, a: float = 10.0) -> bool: ...  # noqa: N802
 
-    def stopL(self, a: float) -> object: ...  # noqa: N802
+    def stopL(self, a: float = 10.0, asynchronous: bool = False) -> None: ...  # noqa: N802
 
     def zeroFtSensor(self) -> bool: ...  # noqa: N802
 
@@ -107,9 +125,9 @@ class RTDEControl(Protocol):
 
     def reuploadScript(self) -> bool: ...  # noqa: N802
 
-    def stopScript(self) -> object: ...  # noqa: N802
+    def stopScript(self) -> None: ...  # noqa: N802
 
-    def disconnect(self) -> object: ...
+    def disconnect(self) -> None: ...
 
 
 class RTDEReceive(Protocol):
@@ -125,19 +143,19 @@ class RTDEReceive(Protocol):
 
     def reconnect(self) -> bool: ...
 
-    def disconnect(self) -> object: ...
+    def disconnect(self) -> None: ...
 
 
 class Dashboard(Protocol):
-    def connect(self) -> object: ...
+    def connect(self, timeout_ms: int = 2000) -> None: ...
 
     def isConnected(self) -> bool: ...  # noqa: N802
 
-    def unlockProtectiveStop(self) -> object: ...  # noqa: N802
+    def unlockProtectiveStop(self) -> None: ...  # noqa: N802 - raises RuntimeError if refused
 
-    def closeSafetyPopup(self) -> object: ...  # noqa: N802
+    def closeSafetyPopup(self) -> None: ...  # noqa: N802
 
-    def disconnect(self) -> object: ...
+    def disconnect(self) -> None: ...
 
 
 class RTDEBackend(Protocol):
@@ -390,6 +408,8 @@ class UR5Arm(Arm):
                 ctl_ok = self._control.isConnected() or self._control.reconnect()
                 if rx_ok and ctl_ok:
                     logger.info("UR5: RTDE link back after %d attempt(s)", attempt)
+                    if self._stop_reason() is None:  # a stopped robot runs no script
+                        self._await_script("the reconnect")
                     return
             except RuntimeError as err:
                 last = err
@@ -425,8 +445,10 @@ class UR5Arm(Arm):
     def _command(self, what: str, call: Callable[[], object], *, retry: bool) -> None:
         """Send one command and turn a False result into the typed error that explains it.
 
-        ``retry``: the command is idempotent (an absolute move), so resend it once after a
-        reconnect; relative ones (a velocity) are not resent.
+        ur_rtde has already reconnected and resent the command itself when it raises here (it
+        raises only if its own reconnect failed). ``retry``: the command is idempotent (an
+        absolute move), so the driver resends it once more after its own reconnect; other
+        commands it does not resend itself (ur_rtde may have, see the module docstring).
         """
         for attempt in range(2):
             error: RuntimeError | None = None
@@ -717,25 +739,45 @@ class UR5Arm(Arm):
             dash = self._dashboard()
             dash.closeSafetyPopup()
             if self._receive.isProtectiveStopped():
-                # The controller refuses the unlock for 5 s after the stop: keep asking.
-                deadline = self._clock.monotonic() + UNLOCK_WINDOW_S
-                while True:
-                    dash.unlockProtectiveStop()
-                    self._clock.sleep(self._period)
-                    if not self._receive.isProtectiveStopped():
-                        break
-                    if self._clock.monotonic() > deadline:
-                        raise ProtectiveStopError(
-                            f"UR5: the protective stop did not unlock within {UNLOCK_WINDOW_S} s"
-                        )
-                    self._clock.sleep(0.5)
+                self._unlock(dash)
                 dash.closeSafetyPopup()
         except RuntimeError as err:
             raise UR5CommandError(f"UR5 dashboard server at {self._config.host}: {err}") from err
         # A protective stop ends the RTDE control script; it must run again before commands.
         if not self._control.isProgramRunning():
             self._command("reuploadScript", self._control.reuploadScript, retry=False)
+            self._await_script("the protective stop")
         logger.info("UR5: protective stop cleared")
+
+    def _unlock(self, dash: Dashboard) -> None:
+        """Ask until the controller releases the stop: it refuses (ur_rtde raises) for 5 s."""
+        deadline = self._clock.monotonic() + UNLOCK_WINDOW_S
+        while True:
+            try:
+                dash.unlockProtectiveStop()
+                refusal = None
+            except RuntimeError as err:
+                refusal = err
+            self._clock.sleep(self._period)
+            if not self._receive.isProtectiveStopped():
+                return
+            if self._clock.monotonic() > deadline:
+                raise ProtectiveStopError(
+                    f"UR5: the protective stop did not unlock within {UNLOCK_WINDOW_S} s"
+                    f"{': ' + str(refusal) if refusal else ''}"
+                )
+            self._clock.sleep(UNLOCK_RETRY_S)
+
+    def _await_script(self, after: str) -> None:
+        """The control script was sent; commands work only once it runs."""
+        deadline = self._clock.monotonic() + SCRIPT_START_TIMEOUT_S
+        while not self._control.isProgramRunning():
+            if self._clock.monotonic() > deadline:
+                raise UR5CommandError(
+                    f"UR5: the RTDE control script did not start within "
+                    f"{SCRIPT_START_TIMEOUT_S} s after {after} (remote control on?)"
+                )
+            self._clock.sleep(self._period)
 
     def _dashboard(self) -> Dashboard:
         if self._dash is None:

@@ -94,7 +94,9 @@ class DigitConfig(_BackendConfig):
     type: Literal["digit"] = "digit"
     serial: str = Field(..., min_length=1, description="serial printed on the sensor, e.g. D20001")
     fps: Literal[30, 60] = 60
-    led_intensity: int = Field(15, ge=0, le=15)
+    led_intensity: int = Field(
+        15, ge=0, le=15, description="every LED colour's level, sent as the vendor library does"
+    )
     mm_per_px: float = Field(0.05, gt=0)
     timeout_s: float = Field(1.0, gt=0)
     by_id_dir: str = "/dev/v4l/by-id"

@@ -160,7 +160,7 @@ class Ellipse:
 
 def _contact_mask(target: npt.ArrayLike, background: npt.ArrayLike, threshold: float) -> U8:
     """PyTouch's ContactArea mask: signed diff, 0.7 on darkening, channel mean, 64 x 64 box
-    filter (normalised), threshold, 16 x 16 erode."""
+    filter (normalised), threshold, 16 x 16 erode; in float64 throughout, as PyTouch."""
     t = np.asarray(target, dtype=np.float64)
     b = np.asarray(background, dtype=np.float64)
     if t.shape != b.shape or t.ndim != 3:
@@ -168,8 +168,8 @@ def _contact_mask(target: npt.ArrayLike, background: npt.ArrayLike, threshold: f
     diff = (t - b) / 255.0 + 0.5
     low = diff < 0.5
     diff[low] = (diff[low] - 0.5) * 0.7 + 0.5
-    diff_abs = np.mean(np.abs(diff - 0.5), axis=-1).astype(np.float32)
-    kernel = np.ones((64, 64), np.float32) / np.float32(64 * 64)
+    diff_abs = np.mean(np.abs(diff - 0.5), axis=-1)
+    kernel = np.ones((64, 64), np.float64) / (64 * 64)
     blurred = cv2.filter2D(diff_abs, -1, kernel)
     mask = ((np.abs(blurred) > threshold) * 255).astype(np.uint8)
     eroded = cv2.erode(mask, np.ones((16, 16), np.uint8))
@@ -179,11 +179,12 @@ def _contact_mask(target: npt.ArrayLike, background: npt.ArrayLike, threshold: f
 def contact_ellipse(
     target: U8, background: U8 | F32, threshold: float = 0.04, min_points: int = 100
 ) -> Ellipse | None:
-    """PyTouch's contact ellipse: the first contour (``RETR_TREE``, ``CHAIN_APPROX_SIMPLE``, as
+    """PyTouch's contact ellipse: the first contour (``RETR_LIST``, ``CHAIN_APPROX_SIMPLE``, as
     PyTouch) with more than ``min_points`` points, fitted with ``cv2.fitEllipse``; None when no
-    contour qualifies (no contact: PyTouch's real-time mode)."""
+    contour qualifies (no contact: PyTouch's real-time mode). ``RETR_LIST`` lists a ring-shaped
+    contact's hole before its outline, so there, as in PyTouch, the ellipse is the hole's."""
     mask = _contact_mask(target, background, threshold)
-    contours, _ = cv2.findContours(mask, cv2.RETR_TREE, cv2.CHAIN_APPROX_SIMPLE)
+    contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_SIMPLE)
     for contour in contours:
         if len(contour) > min_points:
             (cx, cy), (w, h), angle = cv2.fitEllipse(contour)

@@ -42,7 +42,12 @@ class Collect:
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
         )
         threading.Thread(target=self._read, daemon=True).start()
-        self.url = self._wait_for(URL_LINE)
+        try:
+            self.url = self._wait_for(URL_LINE)
+        except BaseException:  # never leave a collector running behind a failed start
+            self.proc.kill()
+            self.proc.wait(10)
+            raise
         self.token: str | None = None
 
     def _read(self) -> None:

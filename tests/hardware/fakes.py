@@ -10,9 +10,16 @@ UR5 (:class:`FakeUR5` behind fake RTDEControl/RTDEReceive/DashboardClient object
     zeroFtSensor removes and optional noise;
   - commands return False (never raise) when protective-stopped or when told to fail; a
     protective stop can be scheduled at a depth or a force; the dashboard refuses to unlock it
-    within 5 s of the stop, as the controller does;
-  - a dropped link makes control calls raise RuntimeError while the receive side keeps serving
-    stale values (as ur_rtde does), and reconnect() can be told to fail.
+    within 5 s of the stop by raising RuntimeError, as ur_rtde 1.6.5's DashboardClient does for
+    any reply but "Protective stop releasing";
+  - a dropped link ends the control script and the arm stops; as ur_rtde's control interface,
+    a command sent on a dropped link reconnects (re-uploading the control script) and resends
+    itself, raising RuntimeError only when that reconnect fails; the receive side keeps
+    serving stale values meanwhile;
+  - reuploadScript() and reconnect() return once the script is sent: the program runs only
+    SCRIPT_START_S later, so isProgramRunning() must be polled before the next command;
+  - signatures (defaults, return types) are ur_rtde 1.6.5's; tests/hardware/test_contract.py
+    checks them against the installed library.
 
 V4L2 camera (:class:`FakeCaptureDevice` opened as :class:`FakeVideoCapture`)
   - frames produced in real time at a period, numbered; a ring of 4 driver buffers that, when
@@ -60,6 +67,12 @@ class FakeClock:
 
 # --- UR5 --------------------------------------------------------------------------------------
 
+SCRIPT_START_S = 0.2  # from a script upload to the program running on the controller
+UNLOCK_REFUSED = (
+    "Unlock protective stop failure: Cannot unlock protective stop until 5s after occurrence. "
+    "Always inspect cause of protective stop before unlocking"
+)
+
 
 @dataclass
 class FakeUR5:
@@ -79,8 +92,10 @@ class FakeUR5:
     reconnect_failures: int = 0
     report_negated_rotvec: bool = True  # the controller may report -u*pi for a half turn
     # state
-    link_up: bool = True
+    link_up: bool = True  # the receive interface's connection
+    control_up: bool = True  # the control interface's own connection (drops with the link)
     program_running: bool = True
+    program_starts_at: float | None = None  # a script was uploaded; it runs from then on
     protective_stopped: bool = False
     emergency_stopped: bool = False
     pstop_time: float = -1e9
@@ -140,7 +155,7 @@ class FakeUR5:
 
     def _protective_stop(self) -> None:
         self.protective_stopped = True
-        self.program_running = False
+        self.program_running, self.program_starts_at = False, None
         self.pstop_time = self.clock.monotonic()
         self.velocity = [0.0, 0.0, 0.0]
         self.target_velocity = [0.0, 0.0, 0.0]
@@ -156,21 +171,54 @@ class FakeUR5:
     # -- command plumbing ----------------------------------------------------------------------
 
     def command(self, name: str, *args: object) -> bool:
-        """Record a control command; False when the controller would refuse it."""
-        if not self.link_up:
-            raise RuntimeError("RTDEControlInterface: RTDE control script is not running!")
+        """Record a control command; False when the controller would refuse it. On a dropped
+        link, reconnect and resend first, as ur_rtde does; raise only if that fails."""
+        if not self.control_up:
+            if not self.reconnect():
+                raise RuntimeError("RTDEControlInterface: Could not reconnect to robot...")
+            self.control_up = True
+            self.upload_script()
+            while self.program_starts_at is not None:  # the library waits for its script
+                self.clock.sleep(0.002)
+                self.script_running()
         self.advance()
         self.commands.append((name, args))
         if self.fail_commands.get(name, 0) > 0:
             self.fail_commands[name] -= 1
             return False
-        return not (self.protective_stopped or self.emergency_stopped or not self.program_running)
+        return not (self.protective_stopped or self.emergency_stopped or not self.script_running())
+
+    def upload_script(self) -> bool:
+        """A script upload: False when stopped; otherwise the program runs SCRIPT_START_S on."""
+        self.commands.append(("reuploadScript", ()))
+        if self.protective_stopped or self.emergency_stopped:
+            return False
+        self.program_running = False
+        self.program_starts_at = self.clock.monotonic() + SCRIPT_START_S
+        return True
+
+    def script_running(self) -> bool:
+        if self.program_starts_at is not None and self.clock.monotonic() >= self.program_starts_at:
+            self.program_running, self.program_starts_at = True, None
+        return self.program_running
+
+    def reconnect(self) -> bool:
+        if self.reconnect_failures > 0:
+            self.reconnect_failures -= 1
+            return False
+        self.link_up = True
+        return True
 
     def drop_link(self) -> None:
+        """The network goes: the control script ends with it, and the arm stops."""
         self.advance()
         self.stale_pose = self.tcp_pose()
         self.stale_force = self.tcp_force()
-        self.link_up = False
+        self.link_up = self.control_up = False
+        self.program_running, self.program_starts_at = False, None
+        self.velocity = [0.0, 0.0, 0.0]
+        self.target_velocity = [0.0, 0.0, 0.0]
+        self.move_target = None
 
     def tcp_pose(self) -> list[float]:
         rv = self.rotvec
@@ -187,7 +235,11 @@ class FakeRTDEControl:
         self.robot = robot
 
     def moveL(  # noqa: N802
-        self, pose: Sequence[float], speed: float, acceleration: float, asynchronous: bool
+        self,
+        pose: Sequence[float],
+        speed: float = 0.25,
+        acceleration: float = 1.2,
+        asynchronous: bool = False,
     ) -> bool:
         r = self.robot
         if not r.command("moveL", list(pose), speed, acceleration, asynchronous):
@@ -204,7 +256,9 @@ class FakeRTDEControl:
             return not r.protective_stopped
         return True
 
-    def speedL(self, xd: Sequence[float], acceleration: float, time: float) -> bool:  # noqa: N802
+    def speedL(  # noqa: N802
+        self, xd: Sequence[float], acceleration: float = 0.25, time: float = 0.0
+    ) -> bool:
         r = self.robot
         if not r.command("speedL", list(xd), acceleration, time):
             return False
@@ -213,15 +267,16 @@ class FakeRTDEControl:
         r.accel = acceleration
         return True
 
-    def speedStop(self, a: float) -> None:  # noqa: N802 - void, as in ur_rtde
+    def speedStop(self, a: float = 10.0) -> bool:  # noqa: N802
         r = self.robot
-        r.command("speedStop", a)
+        accepted = r.command("speedStop", a)
         r.target_velocity = [0.0, 0.0, 0.0]
         r.accel = a
+        return accepted
 
-    def stopL(self, a: float) -> None:  # noqa: N802
+    def stopL(self, a: float = 10.0, asynchronous: bool = False) -> None:  # noqa: N802
         r = self.robot
-        r.command("stopL", a)
+        r.command("stopL", a, asynchronous)
         r.move_target = None
         r.target_velocity = [0.0, 0.0, 0.0]
         r.accel = a
@@ -234,26 +289,22 @@ class FakeRTDEControl:
         return True
 
     def isConnected(self) -> bool:  # noqa: N802
-        return self.robot.link_up
+        return self.robot.control_up
 
     def reconnect(self) -> bool:
+        """As ur_rtde: reconnect and re-upload the control script (running a little later)."""
         r = self.robot
-        if r.reconnect_failures > 0:
-            r.reconnect_failures -= 1
+        if not r.reconnect():
             return False
-        r.link_up = True
+        r.control_up = True
+        r.upload_script()
         return True
 
     def isProgramRunning(self) -> bool:  # noqa: N802
-        return self.robot.program_running and self.robot.link_up
+        return self.robot.script_running() and self.robot.control_up
 
     def reuploadScript(self) -> bool:  # noqa: N802
-        r = self.robot
-        r.commands.append(("reuploadScript", ()))
-        if r.protective_stopped or r.emergency_stopped:
-            return False
-        r.program_running = True
-        return True
+        return self.robot.upload_script()
 
     def stopScript(self) -> None:  # noqa: N802
         self.robot.commands.append(("stopScript", ()))
@@ -294,7 +345,7 @@ class FakeRTDEReceive:
         return self.robot.link_up
 
     def reconnect(self) -> bool:
-        return FakeRTDEControl(self.robot).reconnect()
+        return self.robot.reconnect()
 
     def disconnect(self) -> None:
         pass
@@ -305,7 +356,7 @@ class FakeDashboard:
         self.robot = robot
         self.connected = False
 
-    def connect(self) -> None:
+    def connect(self, timeout_ms: int = 2000) -> None:
         self.connected = True
 
     def isConnected(self) -> bool:  # noqa: N802
@@ -314,9 +365,9 @@ class FakeDashboard:
     def unlockProtectiveStop(self) -> None:  # noqa: N802
         r = self.robot
         r.dashboard_calls.append("unlockProtectiveStop")
-        # The controller: "Cannot unlock protective stop until 5s after occurrence".
-        if r.protective_stopped and r.clock.monotonic() - r.pstop_time >= 5.0:
-            r.protective_stopped = False
+        if r.protective_stopped and r.clock.monotonic() - r.pstop_time < 5.0:
+            raise RuntimeError(UNLOCK_REFUSED)
+        r.protective_stopped = False
 
     def closeSafetyPopup(self) -> None:  # noqa: N802
         self.robot.dashboard_calls.append("closeSafetyPopup")

@@ -90,7 +90,8 @@ def test_settings_sent(rig: DigitRig) -> None:
     assert sets[cv2.CAP_PROP_FRAME_WIDTH] == 320
     assert sets[cv2.CAP_PROP_FRAME_HEIGHT] == 240
     assert sets[cv2.CAP_PROP_FPS] == 30
-    assert sets[cv2.CAP_PROP_ZOOM] == 9  # LED intensity
+    # LED intensity 9 for each of the R, G and B nibbles, as digit-interface encodes it
+    assert sets[cv2.CAP_PROP_ZOOM] == 9 << 8 | 9 << 4 | 9 == 0x999
     assert set(rig.world.api_preferences) == {cv2.CAP_V4L2}
 
 

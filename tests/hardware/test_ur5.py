@@ -284,6 +284,27 @@ def test_link_lost_mid_descent() -> None:
         assert robot.link_up  # reconnected, ready for the next try
 
 
+def test_ur_rtde_resends_a_velocity_after_its_own_reconnect_and_the_stamp_still_ends() -> None:
+    """The library, not the driver, reconnects and resends a command whose send failed: the
+    creep speedL arrives after the reconnect, and the descent loop still stops at the force."""
+    arm, robot, rig = make_arm()
+    with arm:
+        hover(arm, rig)
+        original = robot.command
+
+        def drop_before_the_creep(name: str, *args: object) -> bool:
+            speeds = [c for c in robot.commands if c[0] == "speedL"]
+            if name == "speedL" and len(speeds) == 1 and robot.link_up:
+                robot.drop_link()  # the send fails; ur_rtde reconnects and resends
+            return original(name, *args)
+
+        robot.command = drop_before_the_creep  # type: ignore[method-assign]
+        reading = descend(arm, rig)
+        assert [c[0] for c in robot.commands].count("reuploadScript") == 1
+        assert [c[0] for c in robot.commands].count("speedL") == 2
+        assert abs(reading.force_n - rig.stamp.force_n) <= rig.stamp.force_tolerance_n
+
+
 # --- limits are enforced before anything is sent ----------------------------------------------
 
 

@@ -92,6 +92,19 @@ def test_image_and_tool_frame_directions() -> None:
     assert ellipse.centre == pytest.approx((120.0, 180.0), abs=5.0)
 
 
+def test_a_ring_shaped_contact_fits_its_hole_as_pytouch_does() -> None:
+    """PyTouch lists contours with RETR_LIST, which gives a ring's hole before its outline:
+    the first contour of more than 100 points, and so the fitted ellipse, is the hole's."""
+    background = np.full((320, 240, 3), 100, np.uint8)
+    target = background.copy()
+    cv2.circle(target, (120, 160), 110, (200, 200, 200), thickness=-1)
+    cv2.circle(target, (120, 160), 65, (100, 100, 100), thickness=-1)  # the hole
+    ellipse = contact_ellipse(target, background)
+    assert ellipse is not None
+    assert ellipse.centre == pytest.approx((120.0, 160.0), abs=3.0)
+    assert max(ellipse.axes) < 130  # the hole's diameter after blur and erosion, not ~250
+
+
 def test_ellipse_follower_keeps_the_sign_and_reports_lost_contact() -> None:
     world = _world("s_cable", 1)
     line = _line(world)
