@@ -46,6 +46,12 @@ def main() -> int:
         "kill lands before the target is reached)",
     )
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--final-timeout",
+        type=float,
+        default=1800.0,
+        help="seconds the last run may take to collect to the target (more on a busy machine)",
+    )
     parser.add_argument("--keep", type=Path, help="work here instead of a temporary directory")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
@@ -59,7 +65,9 @@ def main() -> int:
     import machine  # the bench scripts' one description of the machine
 
     at_start = machine.describe()
-    report = run_kill_soak(config, data, kills=args.kills, seed=args.seed, final_timeout_s=1800)
+    report = run_kill_soak(
+        config, data, kills=args.kills, seed=args.seed, final_timeout_s=args.final_timeout
+    )
     load_at_end = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     if args.json:
         print(
