@@ -11,10 +11,11 @@ threads are sampled. Finished shards are checked as they appear (CRC-checked lin
 indexed read) and then deleted, so an hour of pairs (tens of GB) fits the disk; at the end the
 collector gets SIGTERM and the last shards are checked the same way.
 
-Passes when, after the warm-up, none of the three grew more than ``--max-growth`` (10 %) over
-its value at the end of the warm-up, the page and the poller saw no error, and nothing was lost:
-every sample the collector logged as acknowledged was in a readable shard, none twice, no
-unfinished shard left, exit status 0. Results go into BENCHMARKS.md ("Endurance soak").
+Passes when, after the warm-up, none of the three grew more than ``--max-growth`` (10 %; the
+median of the last ten minutes against the median of the first ten after the warm-up), the page
+and the poller saw no error, and nothing was lost: every sample the collector logged as
+acknowledged was in a readable shard, none twice, no unfinished shard left, exit status 0.
+Results go into BENCHMARKS.md ("Endurance soak").
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import json
 import os
 import re
 import signal
+import statistics
 import sys
 import tempfile
 import threading
@@ -202,12 +204,19 @@ class Page(threading.Thread):
                 self.errors.append(f"event stream: {err}")
 
 
+GROWTH_WINDOW = 10  # samples (minutes) at each end of the measured span
+
+
 def growth(samples: list[Sample], warmup: float, key: str) -> float:
-    after = [s for s in samples if s.minute >= warmup]
+    """Relative growth from the start of the span after the warm-up to its end: the median
+    of its last ``GROWTH_WINDOW`` samples against the median of its first (medians, so the
+    thread pool's one-thread swings and GC's sawtooth do not read as growth, a leak does)."""
+    after = [float(getattr(s, key)) for s in samples if s.minute >= warmup]
     if len(after) < 2:
         return 0.0
-    base = getattr(after[0], key)
-    return round((max(getattr(s, key) for s in after) - base) / base, 4) if base else 0.0
+    window = max(1, min(GROWTH_WINDOW, len(after) // 2))
+    first, last = statistics.median(after[:window]), statistics.median(after[-window:])
+    return round((last - first) / first, 4) if first else 0.0
 
 
 def soak(work: Path, minutes: float, warmup: float, poll_hz: float, max_growth: float) -> Report:
