@@ -52,6 +52,7 @@ min_free_bytes = 0
 port = 0
 """
 URL_LINE = re.compile(r"operator page (http://\S+)")
+START_TIMEOUT_S = 600.0  # imports on a busy machine under nice -n 15 take minutes
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -226,7 +227,7 @@ def soak(work: Path, minutes: float, warmup: float, poll_hz: float, max_growth: 
     machine = repo_module("machine", REPO / "ops" / "bench")
     report = Report(minutes=minutes, warmup=warmup, machine=machine.describe())  # type: ignore[attr-defined]
     run = CollectorProcess(config)
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + START_TIMEOUT_S
     url = None
     while url is None and time.monotonic() < deadline and run.proc.poll() is None:
         url = next((m.group(1) for line in list(run.lines) if (m := URL_LINE.search(line))), None)
