@@ -90,22 +90,47 @@ def truth_at(surface: Surface, x: float, y: float, yaw: float, index: int) -> Pa
     return PairTruth(kind, f"unique-{index}", oriented)
 
 
+def _round_surface(reader: ShardReader, index: int) -> Surface | None:
+    """The sim surface sample ``index`` was taken on, rebuilt from its shard's record; None
+    where the shard is not the sim's or the rebuilt layout is not the one it recorded."""
+    ref = reader.refs[index]
+    shard = reader.shards[ref.shard]
+    if shard.rig is None or shard.rig.clock != "sim" or shard.round is None:
+        return None
+    surface = round_surface(shard.rig.sim_scene, shard.round.seed)
+    return surface if surface.description == shard.round.surface else None
+
+
+def feature_counts(reader: ShardReader, indices: Sequence[int]) -> dict[str, int]:
+    """How many pairs have each kind of feature under their footprint (a pair on a button on
+    a garment counts for both), and how many lie on nothing but the base cloth."""
+    surfaces: dict[int, Surface | None] = {}
+    counts: Counter[str] = Counter()
+    for index in indices:
+        round_index = reader.refs[index].round
+        if round_index not in surfaces:
+            surfaces[round_index] = _round_surface(reader, index)
+        surface = surfaces[round_index]
+        _, _, record = reader.images(index)
+        if surface is None or not record.poses_known:
+            counts["unknown"] += 1
+            continue
+        pose = record.tactile_pose
+        xs, ys = footprint_points(pose.x, pose.y, pose.yaw)
+        kinds = {f.kind for f in surface.features if bool(f.contains(xs, ys).any())}
+        counts.update(kinds or {"base cloth only"})
+    return dict(sorted(counts.items(), key=lambda kv: -kv[1]))
+
+
 def label_pairs(reader: ShardReader, indices: Sequence[int]) -> list[PairTruth]:
     """The truth of each pair, where its shards came from the sim rig (``unknown`` otherwise)."""
     surfaces: dict[int, Surface | None] = {}
     out: list[PairTruth] = []
     for index in indices:
-        ref = reader.refs[index]
-        shard = reader.shards[ref.shard]
-        if ref.round not in surfaces:
-            sim = shard.rig is not None and shard.rig.clock == "sim" and shard.round is not None
-            surface = None
-            if sim and shard.round is not None and shard.rig is not None:
-                surface = round_surface(shard.rig.sim_scene, shard.round.seed)
-                if surface.description != shard.round.surface:
-                    surface = None  # another scene than the one recorded: no truth
-            surfaces[ref.round] = surface
-        surface = surfaces[ref.round]
+        round_index = reader.refs[index].round
+        if round_index not in surfaces:
+            surfaces[round_index] = _round_surface(reader, index)
+        surface = surfaces[round_index]
         _, _, record = reader.images(index)
         if surface is None or not record.poses_known:
             out.append(PairTruth("unknown", f"unique-{index}", False))

@@ -25,7 +25,7 @@ from pathlib import Path
 import torch
 
 from dataset.versions import DatasetStore
-from tasks.quality import KINDS, label_pairs, quality_report, retrieval_by_kind
+from tasks.quality import KINDS, feature_counts, label_pairs, quality_report, retrieval_by_kind
 from training.loader import load_checkpoint_dir
 
 
@@ -62,6 +62,7 @@ def main() -> None:
                 "pairs": len(indices),
                 "shares": {kind: shares[kind] / len(indices) for kind in KINDS},
                 "oriented_share": sum(t.oriented for t in truth) / len(indices),
+                "pairs_per_feature_kind": feature_counts(reader, indices),
                 "candidates": args.candidates,
                 "ceiling": {
                     kind: {k: v for k, v in row.items() if k.startswith(("ceiling", "share"))}

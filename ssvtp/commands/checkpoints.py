@@ -1,4 +1,5 @@
-"""``ssvtp checkpoints list|fetch``: what a registry holds; a verified local copy of a version.
+"""``ssvtp checkpoints list|fetch|show``: what a registry holds; a verified local copy of a version;
+what a version does on its held-out data (figures and the quality report).
 
 ``--registry`` is a registry directory or the URL of a server (``ssvtp collect``/``serve``, e.g.
 ``http://127.0.0.1:8765``). ``fetch`` verifies every file's size and sha256 against the manifest
@@ -33,6 +34,21 @@ def register(subparsers: Any) -> None:
     )
     fetch.add_argument("--json", action="store_true", help="print the result as JSON")
     fetch.set_defaults(handler=_fetch)
+
+    show = sub.add_parser(
+        "show",
+        help="retrieval, embedding-map and rotation figures and the quality report of a version "
+        "on its dataset's held-out rounds",
+    )
+    show.add_argument("version", help="vNNNN or 'latest'")
+    show.add_argument("--data", type=Path, default=Path("data"), help="data directory")
+    show.add_argument(
+        "--registry", help="registry directory or http(s) URL (default: DATA/checkpoints)"
+    )
+    show.add_argument("--out", type=Path, default=Path("show"), help="folder for the figures")
+    show.add_argument("--seed", type=int, default=0, help="the draws' seed (as validation's)")
+    show.add_argument("--json", action="store_true", help="print the quality report as JSON")
+    show.set_defaults(handler=_show)
 
 
 def _registry(value: str) -> str | Path:
@@ -82,4 +98,37 @@ def _fetch(args: argparse.Namespace) -> int:
         how = "already cached, verified" if fetched.from_cache else "fetched and verified"
         files = len(fetched.manifest.files)
         print(f"{fetched.manifest.version}: {how} ({files} files) in {fetched.path}")
+    return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    from tasks.quality_figures import show_checkpoint
+    from training.loader import load_checkpoint
+
+    registry = _registry(args.registry) if args.registry else args.data / "checkpoints"
+    checkpoint = load_checkpoint(registry, args.version)
+    result = show_checkpoint(checkpoint, args.data, args.out, args.seed)
+    if args.json:
+        print(json.dumps(result["quality"], indent=2))
+        return 0
+    quality: Any = result["quality"]
+    overall, felt = quality["retrieval"]["all"], quality["retrieval"].get("felt")
+    print(f"{checkpoint.manifest.version} on {quality['pairs']} held-out pairs:")
+    for name, row in (("all", overall), ("felt features", felt)):
+        if row is None:
+            continue
+        ceiling = f", ceiling {row['ceiling_top5']:.1%}" if "ceiling_top5" in row else ""
+        print(
+            f"  {name}: top-1 v2t/t2v {row['v2t_top1']:.1%} / {row['t2v_top1']:.1%}, "
+            f"top-5 {row['v2t_top5']:.1%} / {row['t2v_top5']:.1%}{ceiling}"
+        )
+    rotation = quality.get("rotation")
+    if rotation is not None:
+        oriented = rotation.get("oriented_within1")
+        line = f"  rotation within one bin: {rotation['rotation_within1']:.1%} overall"
+        if oriented is not None:
+            line += f", {oriented:.1%} on oriented pairs"
+        print(line)
+    figures: Any = result["figures"]
+    print("  wrote " + ", ".join(figures.values()) + f", {result['report']}")
     return 0
