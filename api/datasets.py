@@ -20,7 +20,7 @@ from __future__ import annotations
 import logging
 import re
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -33,8 +33,10 @@ from starlette.types import Receive, Scope, Send
 from api.errors import ErrorDetail
 from dataset.archive import ArchivePlan, FileRegion, archive_root, plan_archive
 from dataset.errors import DatasetError, VersionNotFoundError
-from dataset.manifest import MANIFEST_NAME, Manifest
+from dataset.manifest import MANIFEST_NAME, Manifest, ShardEntry
+from dataset.s3 import object_of, object_size, open_object_range
 from dataset.versions import DatasetStore
+from schemas.errors import SsvtpError
 
 FILE_CHUNK = 1024 * 1024  # Starlette's 64 KiB default costs half the throughput on loopback
 MAX_DOWNLOADS = 32  # at once, shards and archives together: at most ~1 MiB in memory each
@@ -102,21 +104,25 @@ class _SlotFile(FileResponse):
             self._slots.give_back()
 
 
-class _ArchiveStream(Response):
-    """The bytes [start, end) of an archive, one read at a time; the stream stops the moment
-    the client disconnects, holding nothing open (each read opens and closes its file)."""
+Pieces = Iterator[bytes | FileRegion]  # an archive's plan, or an object's body
+
+
+def _next_body(pieces: Pieces) -> bytes | None:
+    """The next piece's bytes (a file region is read now, its file opened for that read only)."""
+    piece = next(pieces, None)
+    return piece.read() if isinstance(piece, FileRegion) else piece
+
+
+class _BoundedStream(Response):
+    """A body streamed one piece (at most 1 MiB) at a time, each read in a worker thread; the
+    stream stops the moment the client disconnects, holding nothing open, and gives its
+    download slot back however it ends."""
 
     def __init__(
-        self,
-        plan: ArchivePlan,
-        start: int,
-        end: int,
-        slots: DownloadSlots,
-        status_code: int,
-        headers: dict[str, str],
+        self, pieces: Pieces, slots: DownloadSlots, status_code: int, headers: dict[str, str]
     ) -> None:
-        super().__init__(status_code=status_code, headers=headers, media_type="application/x-tar")
-        self._plan, self._start, self._end, self._slots = plan, start, end, slots
+        super().__init__(status_code=status_code, headers=headers)
+        self._pieces, self._slots = pieces, slots
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         try:
@@ -131,21 +137,46 @@ class _ArchiveStream(Response):
                 await self._stream(send)
                 group.cancel_scope.cancel()
         finally:
+            close = getattr(self._pieces, "close", None)
+            if close is not None:
+                close()  # a generator's own cleanup (an object body's connection) runs now
             self._slots.give_back()
 
     async def _stream(self, send: Send) -> None:
         await send(
             {"type": "http.response.start", "status": self.status_code, "headers": self.raw_headers}
         )
-        for piece in self._plan.pieces(self._start, self._end):
-            body = (
-                await anyio.to_thread.run_sync(piece.read)
-                if isinstance(piece, FileRegion)
-                else piece
-            )
+        while (body := await anyio.to_thread.run_sync(_next_body, self._pieces)) is not None:
             await send({"type": "http.response.body", "body": body, "more_body": True})
             del body  # a dropped stream's frames may outlive it: they keep no data
         await send({"type": "http.response.body", "body": b"", "more_body": False})
+
+
+def _bounded_stream(
+    request: Request,
+    slots: DownloadSlots,
+    headers: dict[str, str],
+    size: int,
+    range_header: str | None,
+    pieces: Callable[[int, int], Pieces],
+    media_type: str,
+) -> Response:
+    """``size`` bytes, or the one range asked (several ranges: all of it), in a download slot."""
+    start, end, code = 0, size, status.HTTP_200_OK
+    if range_header is not None:
+        ranges = parse_ranges(range_header, size)
+        if ranges is None:
+            return _unsatisfiable(size)
+        if len(ranges) == 1:
+            start, end = ranges[0]
+            code = status.HTTP_206_PARTIAL_CONTENT
+            headers["Content-Range"] = f"bytes {start}-{end - 1}/{size}"
+    headers["Content-Length"] = str(end - start)
+    headers["Content-Type"] = media_type
+    if request.method == "HEAD":
+        return Response(status_code=code, headers=headers)
+    slots.take()
+    return _BoundedStream(pieces(start, end), slots, code, headers)
 
 
 _RANGE_SPEC = re.compile(
@@ -245,9 +276,26 @@ def _get_and_head(
         )
 
 
-def dataset_router(data_dir: Path, max_downloads: int = MAX_DOWNLOADS) -> APIRouter:
-    """The routes serving the versions of ``data_dir`` (mount under /api/v1)."""
+def dataset_router(
+    data_dir: Path,
+    object_store: Callable[[], Any] | None = None,
+    max_downloads: int = MAX_DOWNLOADS,
+) -> APIRouter:
+    """The routes serving the versions of ``data_dir`` (mount under /api/v1).
+
+    ``object_store`` (a factory of an S3 client, called once when first needed): a shard of a
+    version made from an S3 prefix (manifest path ``s3/<bucket>/<key>``) that has no local copy
+    is streamed from its object, with the same ETag and Range answers and the same bounds."""
     store = DatasetStore(data_dir)
+    clients: list[Any] = []
+
+    def objects() -> Any:
+        if object_store is None:
+            return None
+        if not clients:
+            clients.append(object_store())
+        return clients[0]
+
     router = APIRouter(prefix="/datasets", tags=["datasets"])
     cache: dict[str, tuple[int, Manifest]] = {}
     slots = DownloadSlots(max_downloads)
@@ -301,11 +349,16 @@ def dataset_router(data_dir: Path, max_downloads: int = MAX_DOWNLOADS) -> APIRou
         path: str,
         request: Request,
         range_header: Annotated[str | None, Header(alias="range")] = None,
+        if_range: Annotated[str | None, Header()] = None,
         if_none_match: Annotated[str | None, Header()] = None,
     ) -> Response:
         manifest = manifest_of(version)
         entry = manifest.shard(path)
         file = store.file_path(manifest, path) if entry is not None else None
+        if entry is not None and file is None and object_of(path) is not None:
+            return _from_object_store(
+                manifest, entry, request, range_header, if_range, if_none_match
+            )
         if entry is None or file is None:
             raise _not_found(f"{path!r} is not a file of dataset version {manifest.id}")
         size = file.stat().st_size
@@ -323,6 +376,55 @@ def dataset_router(data_dir: Path, max_downloads: int = MAX_DOWNLOADS) -> APIRou
             headers=headers,
             media_type="application/octet-stream",
             filename=Path(path).name,
+        )
+
+    def _from_object_store(
+        manifest: Manifest,
+        entry: ShardEntry,
+        request: Request,
+        range_header: str | None,
+        if_range: str | None,
+        if_none_match: str | None,
+    ) -> Response:
+        located = object_of(entry.path)
+        assert located is not None
+        bucket, key = located
+        try:
+            client = objects()
+            size = object_size(client, bucket, key) if client is not None else None
+        except SsvtpError as err:  # no boto3: the s3 extra is not installed here
+            log.error("dataset version %s: %s", manifest.id, err)
+            raise HTTPException(
+                status.HTTP_503_SERVICE_UNAVAILABLE,
+                f"{entry.path} of dataset version {manifest.id} lives in an object store this "
+                "server cannot reach",
+            ) from None
+        if size is None:
+            raise _not_found(
+                f"{entry.path} of dataset version {manifest.id} is gone from its store"
+            )
+        if size != entry.bytes:
+            raise _damaged(
+                manifest.id, DatasetError(f"{entry.path}: {size} bytes, not {entry.bytes}")
+            )
+        headers = {
+            "ETag": entry.etag,
+            "Accept-Ranges": "bytes",
+            "Cache-Control": "public, max-age=31536000, immutable",
+        }
+        if _etag_matches(if_none_match, entry.etag):
+            return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers=headers)
+        use_range = range_header is not None and (
+            if_range is None or if_range.strip() == entry.etag
+        )
+        return _bounded_stream(
+            request,
+            slots,
+            headers,
+            size,
+            range_header if use_range else None,
+            lambda start, end: open_object_range(client, bucket, key, start, end),
+            "application/octet-stream",
         )
 
     _get_and_head(
@@ -356,21 +458,16 @@ def dataset_router(data_dir: Path, max_downloads: int = MAX_DOWNLOADS) -> APIRou
         }
         if _etag_matches(if_none_match, etag):
             return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers=headers)
-        start, end, code = 0, plan.size, status.HTTP_200_OK
         use_range = range_header is not None and (if_range is None or if_range.strip() == etag)
-        if use_range and range_header is not None:
-            ranges = parse_ranges(range_header, plan.size)
-            if ranges is None:
-                return _unsatisfiable(plan.size)
-            if len(ranges) == 1:  # several ranges of an archive: answered with all of it
-                start, end = ranges[0]
-                code = status.HTTP_206_PARTIAL_CONTENT
-                headers["Content-Range"] = f"bytes {start}-{end - 1}/{plan.size}"
-        headers["Content-Length"] = str(end - start)
-        if request.method == "HEAD":
-            return Response(status_code=code, headers=headers)
-        slots.take()
-        return _ArchiveStream(plan, start, end, slots, code, headers)
+        return _bounded_stream(
+            request,
+            slots,
+            headers,
+            plan.size,
+            range_header if use_range else None,
+            plan.pieces,
+            "application/x-tar",
+        )
 
     _get_and_head(
         router,

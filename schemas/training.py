@@ -9,7 +9,8 @@ original code, see REFERENCE.md):
 - d = 8 (paper's grid search), RegNetY-800MF (paper and code), 128 x 128 inputs (code).
 - Adam with its default lr 1e-3 and no weight decay (paper: "Adam with default parameters"; the
   code used lr 6e-5 with weight decay 1e-5 because it fine-tuned ImageNet weights; here the
-  networks usually start from scratch, no weights can be downloaded), exponential decay
+  networks start from scratch unless ``pretrained = "imagenet"``, as in
+  ``ops/quality/paper_gpu.toml``, which takes the code's values), exponential decay
   gamma = 0.95 per epoch (paper; the code had 0.995), gradient clipping 0.5, batch 512 (paper).
 - Loss: symmetric InfoNCE with a learnable logit scale from 1/0.07, see :class:`LossConfig`.
 - Rotation network: N_b = 18 bins (paper; the code had 9), batch 32 (paper).
@@ -18,12 +19,13 @@ original code, see REFERENCE.md):
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AliasChoices, BaseModel, ConfigDict, Field, model_validator
 
-BackboneName = Literal["regnet_y_800mf", "regnet_y_400mf", "regnet_y_1_6gf", "resnet18", "tiny"]
+BackboneName = Literal[
+    "regnet_y_800mf", "regnet_y_400mf", "regnet_y_1_6gf", "resnet18", "resnet10_narrow", "tiny"
+]
 MANIFEST_FORMAT = "ssvtp-checkpoint/1"
 
 
@@ -52,6 +54,13 @@ def bin_center(index: int, n_bins: int) -> float:
 
 # --- configuration ---------------------------------------------------------------------------
 
+PRETRAINED_HELP = (
+    "the backbone's starting weights: 'imagenet' (torchvision's ImageNet weights, from the torch "
+    "cache, TORCH_HOME, downloaded once if absent), a path to a local weights file "
+    "(.safetensors, or a torch .pth loaded with weights_only=True), or 'random'; none: random "
+    "with a notice (the paper started from ImageNet)"
+)
+
 
 class EncoderConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
@@ -59,10 +68,19 @@ class EncoderConfig(BaseModel):
     backbone: BackboneName = Field("regnet_y_800mf", description="torchvision backbone or 'tiny'")
     embed_dim: int = Field(8, ge=2, le=1024, description="latent size d (paper: 8)")
     input_size: int = Field(128, ge=16, le=512, description="square input side in pixels")
-    pretrained_weights: Path | None = Field(
+    pretrained: str | None = Field(
         None,
-        description="local ImageNet weights (.safetensors, or a torch .pth loaded with "
-        "weights_only=True) for the backbone; none: train from scratch (a notice says so)",
+        # ``pretrained_weights`` (a path) is this setting's earlier name: still read
+        validation_alias=AliasChoices("pretrained", "pretrained_weights"),
+        description=PRETRAINED_HELP,
+    )
+    tactile_contact_gain: float | None = Field(
+        2.0,
+        gt=0,
+        le=64,
+        description="the tactile networks see the contact image, 128 + gain x (frame minus the "
+        "round's no-contact frame), instead of the raw frame; null: the raw frame (the authors' "
+        "code). Recorded in the checkpoint, so task runners prepare frames the same way",
     )
 
 
@@ -107,14 +125,32 @@ class RotationOptimConfig(OptimConfig):
     batch_size: int = Field(32, ge=2, description="global batch, split over DDP ranks")
 
 
+RotationKind = Literal["turn_scan", "stacked"]
+
+
 class RotationConfig(BaseModel):
+    """The rotation network. ``turn_scan`` (default) scores each of the N_b turns of the tactile
+    view by how well its feature map matches the vision view's (one orientation-sensitive
+    encoder pair, scanned over the turns); ``stacked`` is the authors' code: one backbone on the
+    two images stacked into 6 channels, an MLP to N_b logits. Measured on 20000 sim pairs, from
+    scratch (BENCHMARKS.md "Training quality"): ``stacked`` stays at chance where ``turn_scan``
+    learns within a few hundred steps."""
+
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     enabled: bool = True
+    kind: RotationKind = "turn_scan"
     backbone: BackboneName = "regnet_y_800mf"
     bins: int = Field(18, ge=2, le=360, description="N_b (paper: 18, code: 9)")
-    hidden: int = Field(256, ge=8, description="width of the MLP head")
-    pretrained_weights: Path | None = None
+    hidden: int = Field(256, ge=8, description="stacked: width of the MLP head")
+    map_channels: int = Field(
+        16, ge=1, le=256, description="turn_scan: channels of the compared feature maps"
+    )
+    pretrained: str | None = Field(
+        None,
+        validation_alias=AliasChoices("pretrained", "pretrained_weights"),
+        description=PRETRAINED_HELP,
+    )
     optim: RotationOptimConfig = Field(default_factory=RotationOptimConfig)
 
 
@@ -122,6 +158,10 @@ class ValidationConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     candidates: int = Field(100, ge=2, description="retrieval among this many held-out pairs")
+    draws: int = Field(
+        50, ge=1, description="groups of candidates drawn at random (seeded) and averaged"
+    )
+    seed: int = Field(0, ge=0, description="the draws' seed: the same pairs for every checkpoint")
     every_epochs: int = Field(1, ge=1)
 
 
@@ -168,6 +208,21 @@ class FileEntry(BaseModel):
     size: int = Field(ge=0, description="bytes")
 
 
+class Initialisation(BaseModel):
+    """Where a published network's weights started from."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    source: Literal["random", "imagenet", "file", "parent"]
+    name: str | None = Field(
+        None,
+        description="torchvision's weights (e.g. RegNet_Y_800MF_Weights.IMAGENET1K_V2), "
+        "or the parent version",
+    )
+    file: str | None = Field(None, description="the weights file (in the torch cache, or a path)")
+    sha256: str | None = Field(None, pattern=SHA256_PATTERN, description="of that file")
+
+
 class ShardRef(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -195,11 +250,21 @@ class ModelSpec(BaseModel):
     rotation_backbone: BackboneName | None = None
     rotation_bins: int | None = Field(None, ge=2, le=360)
     rotation_hidden: int | None = Field(None, ge=8)
+    rotation_kind: RotationKind = Field(
+        "stacked", description="which rotation network (checkpoints before turn_scan: stacked)"
+    )
+    rotation_map_channels: int | None = Field(None, ge=1, le=256)
+    tactile_contact_gain: float | None = Field(
+        None, description="set: tactile inputs are contact images with this gain (see encoder)"
+    )
 
     @model_validator(mode="after")
     def _rotation_fields_need_its_backbone(self) -> ModelSpec:
-        if self.rotation_backbone is None and (self.rotation_bins or self.rotation_hidden):
-            raise ValueError("rotation_bins and rotation_hidden need a rotation_backbone")
+        rotation_fields = self.rotation_bins or self.rotation_hidden or self.rotation_map_channels
+        if self.rotation_backbone is None and rotation_fields:
+            raise ValueError(
+                "rotation_bins, rotation_hidden and rotation_map_channels need a rotation_backbone"
+            )
         return self
 
 
@@ -218,6 +283,10 @@ class CheckpointDraft(BaseModel):
     training_config: dict[str, Any] = Field(default_factory=dict)
     metrics: dict[str, float] = Field(default_factory=dict)
     code_version: str = "unknown"
+    initialisation: dict[str, Initialisation] = Field(
+        default_factory=dict,
+        description="network name -> where its weights started (absent before this was kept)",
+    )
     networks: dict[str, str] = Field(description="network name -> its file, e.g. vision")
     files: dict[str, FileEntry] = Field(description="file name -> sha256 and size")
 

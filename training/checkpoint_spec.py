@@ -22,12 +22,13 @@ from schemas.errors import SsvtpError
 from schemas.training import CheckpointDraft, EncoderConfig, ModelSpec, RotationConfig
 from training.checkpoint_io import check_safetensors_header
 from training.models import Encoder
-from training.rotation import RotationNet
+from training.rotation import build_rotation_net
 
 ENCODERS = ("vision", "tactile")
 ROTATION = "rotation"
 DEFAULT_ROTATION_BINS = 18
 DEFAULT_ROTATION_HIDDEN = 256
+DEFAULT_ROTATION_MAP_CHANNELS = 16
 # safetensors' dtype names and item sizes
 _DTYPES: dict[torch.dtype, tuple[str, int]] = {
     torch.float64: ("F64", 8),
@@ -58,11 +59,13 @@ def build_network(spec: ModelSpec, network: str) -> torch.nn.Module:
         return Encoder(config, network, init_weights=False)
     if network == ROTATION and spec.rotation_backbone is not None:
         rotation = RotationConfig(
+            kind=spec.rotation_kind,
             backbone=spec.rotation_backbone,
             bins=spec.rotation_bins or DEFAULT_ROTATION_BINS,
             hidden=spec.rotation_hidden or DEFAULT_ROTATION_HIDDEN,
+            map_channels=spec.rotation_map_channels or DEFAULT_ROTATION_MAP_CHANNELS,
         )
-        return RotationNet(rotation, init_weights=False)
+        return build_rotation_net(rotation, init_weights=False)
     raise CheckpointSpecError(f"the model spec has no network {network!r}")
 
 

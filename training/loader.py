@@ -17,7 +17,7 @@ from training.checkpoint_io import load_tensors
 from training.checkpoint_spec import ROTATION, build_network, check_network_files
 from training.models import Encoder
 from training.registry import LATEST, MANIFEST, fetch, parse_manifest, verify_directory
-from training.rotation import RotationNet
+from training.rotation import RotationNetwork
 
 
 @dataclass
@@ -26,7 +26,7 @@ class LoadedCheckpoint:
     path: Path
     vision: Encoder
     tactile: Encoder
-    rotation: RotationNet | None
+    rotation: RotationNetwork | None
 
 
 def load_checkpoint_dir(directory: Path) -> LoadedCheckpoint:
@@ -46,7 +46,7 @@ def load_checkpoint_dir(directory: Path) -> LoadedCheckpoint:
         directory,
         cast(Encoder, networks["vision"]),
         cast(Encoder, networks["tactile"]),
-        cast(RotationNet, rotation) if rotation is not None else None,
+        cast(RotationNetwork, rotation) if rotation is not None else None,
     )
 
 

@@ -2,7 +2,11 @@
 
 Backbones keep torchvision's module names (``fc`` is the replaced layer), so an ImageNet state
 dict from torchvision loads by name. ``tiny`` is a four-layer CNN for tests and quick runs: it
-trains in seconds on a CPU, where RegNetY-400MF already takes minutes.
+trains in seconds on a CPU, where RegNetY-400MF already takes minutes. ``resnet10_narrow`` is
+what one CPU can train to a useful encoder in an hour (BENCHMARKS.md "Training quality"):
+torchvision's ResNet basic blocks, one per stage, 16-32-64-128 channels, a 3 x 3 stride-2 stem
+in place of ImageNet's 7 x 7 and max pool (the inputs are 96-128 px, not 224), no ImageNet
+weights.
 """
 
 from __future__ import annotations
@@ -10,7 +14,6 @@ from __future__ import annotations
 import itertools
 import sys
 from collections.abc import Callable
-from pathlib import Path
 from typing import cast
 
 import torch
@@ -19,8 +22,8 @@ import torchvision
 from torch import nn
 
 from schemas.errors import SsvtpError
-from schemas.training import BackboneName, EncoderConfig
-from training.checkpoint_io import load_tensors
+from schemas.training import BackboneName, EncoderConfig, Initialisation
+from training.pretrained import WeightsError, resolve
 
 # name -> (constructor, width of the features entering the final layer)
 TORCHVISION_BACKBONES: dict[str, tuple[Callable[[], nn.Module], int]] = {
@@ -29,13 +32,9 @@ TORCHVISION_BACKBONES: dict[str, tuple[Callable[[], nn.Module], int]] = {
     "regnet_y_1_6gf": (lambda: torchvision.models.regnet_y_1_6gf(weights=None), 888),
     "resnet18": (lambda: torchvision.models.resnet18(weights=None), 512),
 }
-BACKBONES: tuple[str, ...] = (*TORCHVISION_BACKBONES, "tiny")
+BACKBONES: tuple[str, ...] = (*TORCHVISION_BACKBONES, "resnet10_narrow", "tiny")
 
 _noticed: set[str] = set()
-
-
-class WeightsError(SsvtpError):
-    """A pretrained-weights file is missing, unreadable or does not fit the backbone."""
 
 
 class TinyNet(nn.Module):
@@ -59,65 +58,94 @@ class TinyNet(nn.Module):
 TINY_FEATURES = 64
 
 
+class NarrowResNet(nn.Module):
+    """ResNet-10 (one basic block a stage) at a quarter of ResNet's width, for small inputs."""
+
+    def __init__(self, width: int = 16) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(3, width, 3, 2, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(width)
+        self.relu = nn.ReLU(inplace=True)
+        stages: list[nn.Module] = []
+        c_in = width
+        for i in range(4):
+            c_out, stride = width * 2**i, 1 if i == 0 else 2
+            downsample = None
+            if stride != 1 or c_in != c_out:
+                downsample = nn.Sequential(
+                    torchvision.models.resnet.conv1x1(c_in, c_out, stride), nn.BatchNorm2d(c_out)
+                )
+            stages.append(torchvision.models.resnet.BasicBlock(c_in, c_out, stride, downsample))
+            c_in = c_out
+        self.layer1, self.layer2, self.layer3, self.layer4 = stages
+        self.avgpool = nn.AdaptiveAvgPool2d(1)
+        self.fc: nn.Module = nn.Linear(c_in, 1000)
+        self.features_out = c_in
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.relu(self.bn1(self.conv1(x)))
+        x = self.layer4(self.layer3(self.layer2(self.layer1(x))))
+        return cast(torch.Tensor, self.fc(torch.flatten(self.avgpool(x), 1)))
+
+
 def build_backbone(name: BackboneName | str) -> tuple[nn.Module, int]:
     """A freshly initialised backbone (classifier still in place) and its feature width."""
     if name == "tiny":
         return TinyNet(), TINY_FEATURES
+    if name == "resnet10_narrow":
+        net = NarrowResNet()
+        return net, net.features_out
     if name not in TORCHVISION_BACKBONES:
         raise SsvtpError(f"unknown backbone {name!r}; choose one of {', '.join(BACKBONES)}")
     make, features = TORCHVISION_BACKBONES[name]
     return make(), features
 
 
-def read_weights_file(path: Path) -> dict[str, torch.Tensor]:
-    """Tensors from a local weights file without executing code: safetensors, or a torch file
-    through ``torch.load(weights_only=True)``, which refuses anything but tensors and plain data.
-    """
-    if not path.is_file():
-        raise WeightsError(f"pretrained weights file {path} does not exist")
-    try:
-        if path.suffix == ".safetensors":
-            return load_tensors(path)
-        loaded = torch.load(path, map_location="cpu", weights_only=True)
-    except SsvtpError:
-        raise
-    except Exception as err:  # torch raises UnpicklingError, RuntimeError, ... for bad files
-        raise WeightsError(f"cannot read pretrained weights {path}: {err}") from None
-    if isinstance(loaded, dict) and "state_dict" in loaded:
-        loaded = loaded["state_dict"]
-    if not isinstance(loaded, dict) or not all(
-        isinstance(v, torch.Tensor) for v in loaded.values()
-    ):
-        raise WeightsError(f"{path} is not a state dict of tensors")
-    return {str(k): v for k, v in loaded.items()}
+def trunk_and_head(backbone: nn.Module) -> tuple[nn.Sequential, nn.Linear] | None:
+    """(convolutional trunk, final linear layer) of a backbone whose children run in order and
+    end in global average pooling and ``fc`` (torchvision's RegNets and ResNets, the tiny net);
+    None for any other layout. The trunk shares the backbone's modules (and weights)."""
+    children = list(backbone.named_children())
+    names = [name for name, _ in children]
+    pools = [i for i, (_, m) in enumerate(children) if isinstance(m, nn.AdaptiveAvgPool2d)]
+    if len(pools) != 1 or names[-1] != "fc" or pools[0] != len(children) - 2:
+        return None
+    head = children[-1][1]
+    if not isinstance(head, nn.Linear):
+        return None
+    return nn.Sequential(*[m for _, m in children[: pools[0]]]), head
 
 
-def load_pretrained(module: nn.Module, path: Path | None, what: str) -> None:
-    """Load ImageNet weights into ``module`` by name, skipping layers this project replaces.
+def load_pretrained(
+    module: nn.Module, pretrained: str | None, backbone: str, what: str
+) -> Initialisation:
+    """Load the configured starting weights (:mod:`training.pretrained`) into ``module`` by
+    name, skipping layers this project replaces; how it started, for the manifest.
 
     Layers whose shape differs (the final ``fc``, a 6-channel stem) are left as initialised
     (the stem is handled by the caller before); every other backbone weight must be present.
     """
-    if path is None:
-        if what not in _noticed:
+    weights, record = resolve(pretrained, backbone)
+    if weights is None:
+        if pretrained is None and what not in _noticed:
             _noticed.add(what)
             print(
-                f"ssvtp: notice: the {what} starts from random weights (no pretrained_weights "
-                "file configured); the paper started from ImageNet weights",
+                f"ssvtp: notice: the {what} starts from random weights (pretrained is not set; "
+                "'imagenet' starts from ImageNet weights, as the paper did)",
                 file=sys.stderr,
                 flush=True,
             )
-        return
-    weights = read_weights_file(path)
+        return record
     own = module.state_dict()
     usable = {k: v for k, v in weights.items() if k in own and own[k].shape == v.shape}
     missing = [k for k in own if k not in usable and not k.startswith("fc.")]
     if missing:
         raise WeightsError(
-            f"{path} does not fit the {what}: {len(missing)} tensors missing or of another shape "
-            f"(first: {missing[0]})"
+            f"{record.file} does not fit the {what}: {len(missing)} tensors missing or of another "
+            f"shape (first: {missing[0]})"
         )
     module.load_state_dict(usable, strict=False)
+    return record
 
 
 class Encoder(nn.Module):
@@ -131,8 +159,12 @@ class Encoder(nn.Module):
             raise ValueError(f"modality must be 'vision' or 'tactile', not {modality!r}")
         self.modality = modality
         self.backbone, features = build_backbone(config.backbone)
+        # where the weights started, for the checkpoint manifest (None: a checkpoint's follow)
+        self.initialisation: Initialisation | None = None
         if init_weights:
-            load_pretrained(self.backbone, config.pretrained_weights, f"{config.backbone} encoder")
+            self.initialisation = load_pretrained(
+                self.backbone, config.pretrained, config.backbone, f"{config.backbone} encoder"
+            )
         self.backbone.fc = nn.Linear(features, config.embed_dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -110,11 +110,11 @@ def train_version(
     candidate = load_checkpoint_dir(staged_dir)
     val = built.data.pairs_val
     assert val is not None
-    n, size = config.validation.candidates, config.encoder.input_size
-    candidate_metrics = evaluate_retrieval(candidate.vision, candidate.tactile, val, n, size)
+    protocol, size = config.validation, config.encoder.input_size
+    candidate_metrics = evaluate_retrieval(candidate.vision, candidate.tactile, val, protocol, size)
     parent_metrics = None
     if parent is not None:
-        parent_metrics = evaluate_retrieval(parent.vision, parent.tactile, val, n, size)
+        parent_metrics = evaluate_retrieval(parent.vision, parent.tactile, val, protocol, size)
     decision = decide(parent_metrics, candidate_metrics, tolerance)
     checkpoint_io.atomic_write_json(run_dir / DECISION_JSON, asdict(decision))
     if not decision.publish:
@@ -130,6 +130,9 @@ def train_version(
         training_config=staged.training_config,
         metrics=metrics,
         code_version=staged.code_version,
+        initialisation={
+            k: v.model_dump(exclude_none=True) for k, v in staged.initialisation.items()
+        },
     )
     networks = {name: load_tensors(staged_dir / file) for name, file in staged.networks.items()}
     return RunResult(run_dir, staged, decision, publish(registry, networks, fields, token=token))

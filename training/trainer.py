@@ -38,12 +38,18 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 from tqdm import tqdm  # type: ignore[import-untyped]
 
 from schemas.errors import SsvtpError
-from schemas.training import CheckpointManifest, ModelSpec, OptimConfig, TrainingConfig
+from schemas.training import (
+    CheckpointManifest,
+    Initialisation,
+    ModelSpec,
+    OptimConfig,
+    TrainingConfig,
+)
 from training import checkpoint_io
 from training.data_contract import check_pair_batch, check_rotation_batch
 from training.distributed import DistContext, gather_with_grad, init_distributed, shutdown
 from training.losses import ContrastiveLoss
-from training.metrics import chunked_retrieval, embed_pairs, rotation_accuracy
+from training.metrics import embed_pairs, rotation_accuracy, sampled_retrieval
 from training.models import build_encoders
 from training.registry import DraftFields, publish
 from training.rotation import build_rotation_net
@@ -153,7 +159,8 @@ class ContrastivePhase:
             self.config.encoder.input_size,
             ctx.device,
         )
-        return chunked_retrieval(v, t, self.config.validation.candidates)
+        val = self.config.validation
+        return sampled_retrieval(v, t, val.candidates, val.draws, val.seed)
 
 
 @dataclass
@@ -526,7 +533,27 @@ def model_spec(config: TrainingConfig, with_rotation: bool) -> ModelSpec:
         rotation_backbone=config.rotation.backbone if with_rotation else None,
         rotation_bins=config.rotation.bins if with_rotation else None,
         rotation_hidden=config.rotation.hidden if with_rotation else None,
+        rotation_kind=config.rotation.kind,
+        rotation_map_channels=config.rotation.map_channels if with_rotation else None,
+        tactile_contact_gain=config.encoder.tactile_contact_gain,
     )
+
+
+def initialisation(
+    networks: Mapping[str, nn.Module],
+    initial: Mapping[str, Mapping[str, torch.Tensor]] | None,
+    parent_version: str | None,
+) -> dict[str, dict[str, Any]]:
+    """network -> where its weights started: the parent's (``initial``), else what its
+    construction loaded (:mod:`training.pretrained`)."""
+    out: dict[str, dict[str, Any]] = {}
+    for name, module in networks.items():
+        record: Initialisation | None = getattr(module, "initialisation", None)
+        if initial and name in initial:
+            record = Initialisation(source="parent", name=parent_version)
+        if record is not None:
+            out[name] = record.model_dump(exclude_none=True)
+    return out
 
 
 def train_and_publish(
@@ -567,6 +594,7 @@ def train_and_publish(
                 initial,
             )
             networks = {n: m.state_dict() for n, m in contrastive.networks.items()}
+            starts = dict(contrastive.networks)
             metrics = dict(result.metrics)
             if result.losses:
                 metrics["train_loss_first_epoch"] = result.losses[0]
@@ -587,6 +615,7 @@ def train_and_publish(
                     initial,
                 )
                 networks.update({n: m.state_dict() for n, m in rotation.networks.items()})
+                starts.update(rotation.networks)
                 metrics.update(rot.metrics)
         finally:
             log.close()
@@ -600,6 +629,7 @@ def train_and_publish(
             training_config=config.model_dump(mode="json"),
             metrics=metrics,
             code_version=code_version(),
+            initialisation=initialisation(starts, initial, parent_version),
         )
         manifest = publish(registry, networks, fields, token=token)
         checkpoint_io.atomic_write_json(

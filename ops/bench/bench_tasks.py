@@ -93,20 +93,24 @@ def median_ms(step: Callable[[U8], object], frames: list[U8], warmup: int) -> fl
 
 
 def bench_model(
-    perception: Perception, frames: list[U8], camera: U8, readings: int
+    perception: Perception,
+    frames: list[U8],
+    camera: U8,
+    background: npt.NDArray[np.float32],
+    readings: int,
 ) -> dict[str, float]:
     # the anomaly window is full for every timed reading: 40 warm-up readings, then the stream
     stream = [frames[i % len(frames)] for i in range(40 + readings)]
     detector = AnomalyDetector(threshold=-2.0)  # never fires: every reading takes the full path
 
     def anomaly(frame: U8) -> object:
-        return detector.update(perception.embed_tactile(frame, TACTILE_MM_PER_PX))
+        return detector.update(perception.embed_tactile(frame, TACTILE_MM_PER_PX, background))
 
     query = perception.embed_camera(camera, CAMERA_MM_PER_PX)
     search = FeatureSearch(query, threshold=2.0)
 
     def feature_search(frame: U8) -> object:
-        return search.update(perception.embed_tactile(frame, TACTILE_MM_PER_PX))
+        return search.update(perception.embed_tactile(frame, TACTILE_MM_PER_PX, background))
 
     left, right = reference_shifts_mm(perception.field_mm)
     references = [
@@ -116,7 +120,7 @@ def bench_model(
     follower = EdgeFollower(bins=perception.config.rotation_bins)
 
     def follow(frame: U8) -> object:
-        tactile = perception.tactile_view(frame, TACTILE_MM_PER_PX)
+        tactile = perception.tactile_view(frame, TACTILE_MM_PER_PX, background=background)
         pred = perception.rotation(references, [tactile])
         probs = pred.probs.numpy()
         conf = pred.confidence.numpy()
@@ -124,7 +128,7 @@ def bench_model(
 
     # the decision alone, on embeddings / distributions computed beforehand
     embeddings = perception.embed_tactile_views(
-        [perception.tactile_view(f, TACTILE_MM_PER_PX) for f in frames]
+        [perception.tactile_view(f, TACTILE_MM_PER_PX, background=background) for f in frames]
     )
     alone = AnomalyDetector(threshold=-2.0)
     for e in embeddings[:40]:
@@ -172,7 +176,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for backbone, size in MODELS:
             perception = load_perception(Path(tmp), backbone, size)
-            ours = bench_model(perception, frames, camera, args.readings)
+            ours = bench_model(perception, frames, camera, background, args.readings)
             for task in ("anomaly", "search", "follow"):
                 ms = ours[f"{task}_ms"]
                 base = baseline["ellipse_ms"] if task == "follow" else baseline["image_diff_ms"]
