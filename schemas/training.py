@@ -74,14 +74,20 @@ class EncoderConfig(BaseModel):
         validation_alias=AliasChoices("pretrained", "pretrained_weights"),
         description=PRETRAINED_HELP,
     )
-    tactile_contact_gain: float | None = Field(
-        2.0,
-        gt=0,
-        le=64,
-        description="the tactile networks see the contact image, 128 + gain x (frame minus the "
-        "round's no-contact frame), instead of the raw frame; null: the raw frame (the authors' "
+    tactile_input: Literal["contact", "frame"] = Field(
+        "contact",
+        description="what the tactile networks see: 'contact', the contact image 128 + gain x "
+        "(frame minus the round's no-contact frame), or 'frame', the raw frame (the authors' "
         "code). Recorded in the checkpoint, so task runners prepare frames the same way",
     )
+    tactile_contact_gain: float | None = Field(
+        2.0, gt=0, le=64, description="the contact image's gain (null, as 'frame': the raw frame)"
+    )
+
+    @property
+    def contact_gain(self) -> float | None:
+        """The contact image's gain, or None where the tactile networks see the raw frame."""
+        return self.tactile_contact_gain if self.tactile_input == "contact" else None
 
 
 class LossConfig(BaseModel):

@@ -70,7 +70,7 @@ def augment_config(config: TrainingConfig, train: bool) -> AugmentConfig:
         vision_channels=1,  # the contract: the vision encoder replicates grayscale itself
         geometry=train,
         color=train,
-        contact_gain=config.encoder.tactile_contact_gain,
+        contact_gain=config.encoder.contact_gain,
     )
 
 

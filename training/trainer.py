@@ -535,7 +535,7 @@ def model_spec(config: TrainingConfig, with_rotation: bool) -> ModelSpec:
         rotation_hidden=config.rotation.hidden if with_rotation else None,
         rotation_kind=config.rotation.kind,
         rotation_map_channels=config.rotation.map_channels if with_rotation else None,
-        tactile_contact_gain=config.encoder.tactile_contact_gain,
+        tactile_contact_gain=config.encoder.contact_gain,
     )
 
 

@@ -35,7 +35,7 @@ from torch.utils.data import DataLoader
 from dataset.augment import AugmentConfig, contact_image
 from dataset.torch_datasets import ContrastivePairs
 from dataset.versions import DatasetStore
-from schemas.config import Settings, load_config
+from schemas.config import Settings, load_config, validate_config
 from schemas.training import TrainingConfig
 from tasks.quality import label_pairs, retrieval_by_kind
 from training.data import ContractView, augment_config
@@ -97,8 +97,8 @@ def _mode_config(config: TrainingConfig, mode: str, epochs: int) -> TrainingConf
     data["validation"]["every_epochs"] = max(1, epochs)
     data["run"]["progress"] = False
     if mode == "cross_raw":
-        data["encoder"]["tactile_contact_gain"] = None
-    return TrainingConfig.model_validate(data)
+        data["encoder"]["tactile_input"] = "frame"
+    return validate_config(TrainingConfig, data)
 
 
 def run_mode(

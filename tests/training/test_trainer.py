@@ -169,3 +169,21 @@ def test_resuming_with_another_config_is_refused(tmp_path: Path) -> None:
     again = train_and_publish(config, data, tmp_path / "run", tmp_path / "reg")
     assert again is not None and again.version == "v0001"
     assert Registry(tmp_path / "reg").versions() == ["v0001"]
+
+
+def test_the_tactile_input_chooses_contact_images_or_raw_frames() -> None:
+    """`tactile_input = "frame"` (expressible in TOML, unlike a null gain) gives the raw frames,
+    in training and in the checkpoint's spec that task runners prepare frames from."""
+    from schemas.config import validate_config
+    from schemas.training import TrainingConfig
+    from training.data import augment_config, view_config
+    from training.trainer import model_spec
+
+    contact = validate_config(TrainingConfig, {"encoder": {"backbone": "tiny"}})
+    frame = validate_config(
+        TrainingConfig, {"encoder": {"backbone": "tiny", "tactile_input": "frame"}}
+    )
+    assert augment_config(contact, train=True).contact_gain == 2.0
+    assert view_config(model_spec(contact, with_rotation=False)).contact_gain == 2.0
+    assert augment_config(frame, train=True).contact_gain is None
+    assert view_config(model_spec(frame, with_rotation=False)).contact_gain is None
