@@ -16,7 +16,7 @@ from typing import Any
 
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
-        "checkpoints", help="list and fetch published checkpoint versions"
+        "checkpoints", help="list, fetch and show published checkpoint versions"
     )
     sub = parser.add_subparsers(dest="checkpoints_command", metavar="CHECKPOINTS_COMMAND")
     sub.required = True

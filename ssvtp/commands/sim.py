@@ -21,7 +21,9 @@ def register(subparsers: Any) -> None:
     preview.set_defaults(handler=_preview)
 
     realism = sim_sub.add_parser(
-        "realism", help="compare the simulated DIGIT against real frames (background, sphere press)"
+        "realism",
+        help="compare the simulated DIGIT against real frames (background, sphere press, pixel "
+        "noise, gel blur, texture contrast)",
     )
     realism.add_argument(
         "--real-data",
