@@ -14,11 +14,21 @@ def test_example_config_loads() -> None:
     assert settings.rig.arm.type == "sim"
 
 
-def test_quality_run_config_loads() -> None:
-    """ops/quality/tiny96.toml is the training-quality run BENCHMARKS.md reports."""
+def test_quality_run_configs_load() -> None:
+    """ops/quality/cpu.toml is the quality checkpoint's recipe BENCHMARKS.md reports, collection
+    included; tiny96.toml is v0001's networks."""
+    settings = load_config(Settings, REPO / "ops" / "quality" / "cpu.toml", environ={})
+    training = settings.training
+    assert (training.encoder.backbone, training.encoder.input_size) == ("resnet10_narrow", 96)
+    assert training.encoder.tactile_contact_gain == 2.0
+    assert (training.rotation.kind, training.rotation.bins) == ("turn_scan", 18)
+    assert settings.collector.target_pairs == 27000 and settings.collector.auto_reset
+    rates = settings.rig.sim.scene.object_rates
+    assert rates is not None and max(rates, key=lambda kind: rates[kind]) == "garment"
     training = load_config(Settings, REPO / "ops" / "quality" / "tiny96.toml", environ={}).training
     assert (training.encoder.backbone, training.encoder.input_size) == ("tiny", 96)
     assert training.optim.epochs == 80 and training.rotation.optim.batch_size == 32
+    assert training.rotation.kind == "stacked"
 
 
 def test_precedence_defaults_file_env_flags(tmp_path: Path) -> None:
