@@ -27,7 +27,7 @@ no ceiling or oriented subset is given.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -101,22 +101,30 @@ def _round_surface(reader: ShardReader, index: int) -> Surface | None:
     return surface if surface.description == shard.round.surface else None
 
 
-def feature_counts(reader: ShardReader, indices: Sequence[int]) -> dict[str, int]:
-    """How many pairs have each kind of feature under their footprint (a pair on a button on
-    a garment counts for both), and how many lie on nothing but the base cloth."""
+def _footprints(
+    reader: ShardReader, indices: Sequence[int]
+) -> Iterator[tuple[int, Surface | None, float, float, float]]:
+    """Each pair's sim surface (None where it has no truth) and tactile pose x, y, yaw."""
     surfaces: dict[int, Surface | None] = {}
-    counts: Counter[str] = Counter()
     for index in indices:
         round_index = reader.refs[index].round
         if round_index not in surfaces:
             surfaces[round_index] = _round_surface(reader, index)
-        surface = surfaces[round_index]
         _, _, record = reader.images(index)
-        if surface is None or not record.poses_known:
+        pose = record.tactile_pose
+        surface = surfaces[round_index] if record.poses_known else None
+        yield index, surface, pose.x, pose.y, pose.yaw
+
+
+def feature_counts(reader: ShardReader, indices: Sequence[int]) -> dict[str, int]:
+    """How many pairs have each kind of feature under their footprint (a pair on a button on
+    a garment counts for both), and how many lie on nothing but the base cloth."""
+    counts: Counter[str] = Counter()
+    for _, surface, x, y, yaw in _footprints(reader, indices):
+        if surface is None:
             counts["unknown"] += 1
             continue
-        pose = record.tactile_pose
-        xs, ys = footprint_points(pose.x, pose.y, pose.yaw)
+        xs, ys = footprint_points(x, y, yaw)
         kinds = {f.kind for f in surface.features if bool(f.contains(xs, ys).any())}
         counts.update(kinds or {"base cloth only"})
     return dict(sorted(counts.items(), key=lambda kv: -kv[1]))
@@ -124,20 +132,12 @@ def feature_counts(reader: ShardReader, indices: Sequence[int]) -> dict[str, int
 
 def label_pairs(reader: ShardReader, indices: Sequence[int]) -> list[PairTruth]:
     """The truth of each pair, where its shards came from the sim rig (``unknown`` otherwise)."""
-    surfaces: dict[int, Surface | None] = {}
-    out: list[PairTruth] = []
-    for index in indices:
-        round_index = reader.refs[index].round
-        if round_index not in surfaces:
-            surfaces[round_index] = _round_surface(reader, index)
-        surface = surfaces[round_index]
-        _, _, record = reader.images(index)
-        if surface is None or not record.poses_known:
-            out.append(PairTruth("unknown", f"unique-{index}", False))
-            continue
-        pose = record.tactile_pose
-        out.append(truth_at(surface, pose.x, pose.y, pose.yaw, index))
-    return out
+    return [
+        truth_at(surface, x, y, yaw, index)
+        if surface is not None
+        else PairTruth("unknown", f"unique-{index}", False)
+        for index, surface, x, y, yaw in _footprints(reader, indices)
+    ]
 
 
 # --- retrieval ---------------------------------------------------------------------------------
