@@ -12,7 +12,8 @@ Kinds of pair come from the sim's ground truth, rebuilt from the scene each shar
 - ``seen``: unique only through a print over such an interior (seen, not felt);
 - ``felt``: anything the gel feels (an edge, seam, thread, button, wrinkle, knot...).
 
-``base`` and ``object`` pairs look and feel alike within their region by construction, so the
+``base`` and ``object`` pairs look and feel alike within their region of one round's surface by
+construction (each round lays out its own base cloth and objects), so the
 best any encoder can do for such a query is a random pick among the members of its region in
 the draw: the ceiling of a query whose group has g members among the N candidates is
 min(1, k / g) at top-k. Every other pair counts as perfectly retrievable, a generous bound
@@ -131,13 +132,22 @@ def feature_counts(reader: ShardReader, indices: Sequence[int]) -> dict[str, int
 
 
 def label_pairs(reader: ShardReader, indices: Sequence[int]) -> list[PairTruth]:
-    """The truth of each pair, where its shards came from the sim rig (``unknown`` otherwise)."""
-    return [
-        truth_at(surface, x, y, yaw, index)
-        if surface is not None
-        else PairTruth("unknown", f"unique-{index}", False)
-        for index, surface, x, y, yaw in _footprints(reader, indices)
-    ]
+    """The truth of each pair, where its shards came from the sim rig (``unknown`` otherwise).
+
+    Look-alike groups are per round: each round lays out its own base cloth and objects (and
+    feature ids restart on every surface), so two rounds' base cloths are told apart."""
+    out: list[PairTruth] = []
+    for index, surface, x, y, yaw in _footprints(reader, indices):
+        if surface is None:
+            out.append(PairTruth("unknown", f"unique-{index}", False))
+            continue
+        truth = truth_at(surface, x, y, yaw, index)
+        if truth.kind in ("base", "object"):
+            truth = PairTruth(
+                truth.kind, f"round-{reader.refs[index].round}-{truth.group}", truth.oriented
+            )
+        out.append(truth)
+    return out
 
 
 # --- retrieval ---------------------------------------------------------------------------------

@@ -46,6 +46,22 @@ def test_held_out_pairs_get_their_kind_from_the_recorded_scene(published: Path) 
     assert {t.kind for t in label_pairs(reader, indices)} == {"unknown"}
 
 
+def test_look_alike_groups_never_span_two_rounds(published: Path) -> None:
+    """Each round lays out its own base cloth and objects (feature ids restart per surface):
+    the base cloth of round 0 is no look-alike of round 1's."""
+    store = DatasetStore(published)
+    reader = store.reader(store.latest())
+    indices = list(range(len(reader.refs)))
+    truth = label_pairs(reader, indices)
+    alike = [
+        (reader.refs[i].round, t.group)
+        for i, t in zip(indices, truth, strict=True)
+        if t.kind in ("base", "object")
+    ]
+    assert len({r for r, _ in alike}) >= 2  # look-alikes in more than one round
+    assert all(group.startswith(f"round-{r}-") for r, group in alike)
+
+
 def test_retrieval_by_kind_against_its_ceiling() -> None:
     # 20 look-alikes (one group, identical embeddings in both modalities) and 20 unique pairs
     g = torch.Generator().manual_seed(0)
