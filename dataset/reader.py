@@ -477,6 +477,11 @@ class ShardReader:
         except Exception as err:
             raise ShardReadError(f"{path}: sample {ref.sample_id} does not decode: {err}") from err
 
+    def record(self, i: int) -> SampleRecord:
+        """Sample ``i``'s record alone, without decoding its images."""
+        record_json, _ = self.raw(self.refs[i])
+        return SampleRecord.model_validate_json(record_json)
+
     def images(self, i: int) -> tuple[U8, U8, SampleRecord]:
         """Just the two images and the record: the loader's hot path."""
         record_json, parts = self.raw(self.refs[i])

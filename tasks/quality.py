@@ -111,7 +111,7 @@ def _footprints(
         round_index = reader.refs[index].round
         if round_index not in surfaces:
             surfaces[round_index] = _round_surface(reader, index)
-        _, _, record = reader.images(index)
+        record = reader.record(index)
         pose = record.tactile_pose
         surface = surfaces[round_index] if record.poses_known else None
         yield index, surface, pose.x, pose.y, pose.yaw
@@ -265,13 +265,15 @@ def quality_report(
     checkpoint: LoadedCheckpoint,
     reader: ShardReader,
     indices: Sequence[int],
+    truth: Sequence[PairTruth],
+    embeddings: tuple[torch.Tensor, torch.Tensor],
     candidates: int = 100,
     draws: int = 50,
     seed: int = 0,
 ) -> dict[str, Any]:
-    """Retrieval by kind and rotation by truth on ``indices`` (the held-out pairs)."""
-    truth = label_pairs(reader, indices)
-    v, t = embed_held_out(checkpoint, reader, indices)
+    """Retrieval by kind and rotation by truth on ``indices`` (the held-out pairs), from their
+    :func:`label_pairs` truth and :func:`embed_held_out` embeddings (which the figures use too)."""
+    v, t = embeddings
     report: dict[str, Any] = {
         "version": checkpoint.manifest.version,
         "pairs": len(indices),

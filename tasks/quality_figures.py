@@ -249,7 +249,7 @@ def show_checkpoint(
         written["rotation"] = write_png(
             out_dir / "rotation.png", rotation_figure(checkpoint, reader, indices, truth, seed=seed)
         )
-    report = quality_report(checkpoint, reader, indices, seed=seed)
+    report = quality_report(checkpoint, reader, indices, truth, (vision, tactile), seed=seed)
     report_path = out_dir / "quality.json"
     report_path.write_text(json.dumps(report, indent=2) + "\n")
     return {"figures": written, "report": str(report_path), "quality": report}

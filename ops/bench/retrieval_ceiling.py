@@ -25,7 +25,14 @@ from pathlib import Path
 import torch
 
 from dataset.versions import DatasetStore
-from tasks.quality import KINDS, feature_counts, label_pairs, quality_report, retrieval_by_kind
+from tasks.quality import (
+    KINDS,
+    embed_held_out,
+    feature_counts,
+    label_pairs,
+    quality_report,
+    retrieval_by_kind,
+)
 from training.loader import load_checkpoint_dir
 
 
@@ -46,7 +53,11 @@ def main() -> None:
     indices = reader.indices_of_rounds(rounds)
     if args.checkpoint is not None:
         checkpoint = load_checkpoint_dir(args.checkpoint)
-        report = quality_report(checkpoint, reader, indices, args.candidates, args.draws)
+        embeddings = embed_held_out(checkpoint, reader, indices)
+        truth = label_pairs(reader, indices)
+        report = quality_report(
+            checkpoint, reader, indices, truth, embeddings, args.candidates, args.draws
+        )
         print(json.dumps({"dataset": manifest.id, "rounds": rounds, **report}, indent=2))
         return
     truth = label_pairs(reader, indices)

@@ -57,6 +57,8 @@ def test_reads_every_pair_as_the_official_reader_does(collected: Path) -> None:
     for i in (17, 3, 39, 0):
         assert reader[i].sample_id == samples[i].sample_id
         assert np.array_equal(reader[i].tactile, samples[i].tactile)
+        # the record alone (no image decoding) is the one the full read gives
+        assert reader.record(i) == samples[i].record == reader.images(i)[2]
 
 
 def test_summary_index_equals_the_linear_walk(collected: Path) -> None:
