@@ -27,7 +27,7 @@ SCENE_PRESETS: tuple[str, ...] = ScenePreset.__args__  # type: ignore[attr-defin
 # The default is the historical uniform draw (a fabric patch twice as often as anything else).
 ObjectKind = Literal[
     "fabric", "garment", "towel", "seam", "button", "zipper", "thread", "cable", "foam",
-    "ruffle", "wrinkle", "print", "black_thread",
+    "ruffle", "wrinkle", "print", "black_thread", "knotted_thread",
 ]  # fmt: skip
 DEFAULT_OBJECT_RATES: dict[str, float] = {
     "fabric": 2.0, "towel": 1.0, "seam": 1.0, "button": 1.0, "zipper": 1.0, "thread": 1.0,
@@ -42,7 +42,8 @@ class SceneConfig(BaseModel):
     objects are drawn, fixed in the collection config before any training: what the paper's
     operators laid out (garments with seams, buttons and zippers, towels, threads with knots,
     cables, foam with a hidden lump...). A ``garment`` is a fabric panel carrying its own seams
-    and a button placket or a zipper.
+    and a button placket or a zipper; a ``knotted_thread`` is a thread tied in knots of 1-3 mm
+    every 15-30 mm (a ``thread`` has at most one).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)

@@ -175,6 +175,22 @@ class _Builder:
         self.add(obj)
         return obj
 
+    def knotted_thread(self, x: float, y: float) -> Strand:
+        """A black thread tied in knots of 1-3 mm every 15-30 mm, as the paper's operators laid
+        knots out for anomaly detection; the ends stay knot-free for 10 mm."""
+        line = self.curve(x, y, float(self.rng.uniform(0.08, 0.2)), 0.02)
+        knots = []
+        at = 0.01 + float(self.rng.uniform(0.0, 0.015))
+        while at < line.length - 0.01:
+            knots.append((at, float(self.rng.choice([1.0, 2.0, 3.0])) / 1000))
+            at += float(self.rng.uniform(0.015, 0.03))
+        obj = Strand(
+            id=self._id(), line=line, diameter=0.001, albedo=0.05, stiffness=K_THREAD,
+            knots=tuple(knots), kind="thread", label="knotted black thread",
+        )  # fmt: skip
+        self.add(obj)
+        return obj
+
     def cable(self, x: float, y: float, s_shape: bool = True) -> Strand:
         a = float(self.rng.uniform(0, math.pi))
         c, s = math.cos(a), math.sin(a)
@@ -301,6 +317,7 @@ class _Builder:
             "zipper": self.zipper, "thread": self.thread, "cable": self.cable, "foam": self.foam,
             "ruffle": self.ruffle, "wrinkle": self.wrinkle, "print": self.print_,
             "black_thread": self.black_thread, "garment": self.garment,
+            "knotted_thread": self.knotted_thread,
         }  # fmt: skip
         return factories[kind](x, y)
 

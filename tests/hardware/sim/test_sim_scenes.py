@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from collections import Counter
+from itertools import pairwise
 
 import numpy as np
 import pytest
 from pydantic import ValidationError
 
 from hardware.sim.scenes import build_surface, round_surface
-from hardware.sim.surface import Button, FabricPatch, Seam, Zipper
+from hardware.sim.surface import Button, FabricPatch, Seam, Strand, Zipper
 from schemas.rig import RigConfig
 from schemas.sim import SceneConfig
 
@@ -49,6 +50,22 @@ def test_a_garment_carries_its_seams_and_sometimes_buttons_or_a_zipper() -> None
     assert seen[Button.__name__] > 0 and seen[Zipper.__name__] > 0
     seam = next(o for o in surface.objects if isinstance(o, Seam))
     assert seam.features()[0].polyline is not None  # ground truth for rotation and following
+
+
+def test_a_knotted_thread_carries_knots_of_one_to_three_mm_along_it() -> None:
+    knotted = SceneConfig(object_rates={"knotted_thread": 1.0}, min_objects=4, max_objects=4)
+    sizes: Counter[float] = Counter()
+    for seed in range(6):
+        surface = build_surface(knotted.model_copy(update={"seed": seed}))
+        for strand in surface.objects:
+            assert isinstance(strand, Strand) and strand.kind == "thread"
+            at = [a for a, _ in strand.knots]
+            assert len(at) >= 2 and at[0] >= 0.01 and at[-1] <= strand.line.length - 0.01
+            assert all(0.015 <= b - a <= 0.03 for a, b in pairwise(at))
+            sizes.update(round(d * 1000, 3) for _, d in strand.knots)
+        knots = [f for f in surface.features if f.kind == "knot"]
+        assert len(knots) == sum(len(o.knots) for o in surface.objects if isinstance(o, Strand))
+    assert set(sizes) == {1.0, 2.0, 3.0}  # the evaluation's 1 and 3 mm knots, and between
 
 
 def test_rates_are_validated() -> None:
