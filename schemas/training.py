@@ -122,6 +122,14 @@ class OptimConfig(BaseModel):
     grad_clip: float = Field(0.5, gt=0, description="max global gradient norm")
     batch_size: int = Field(512, ge=2, description="global batch, split over DDP ranks")
     epochs: int = Field(100, ge=0)
+    same_round_share: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="share of each batch drawn from one collection round (hard negatives: "
+        "pairs of one surface, its cloth, threads and towels, told apart by what differs), the "
+        "rest from the seeded permutation; 0: every batch from the permutation alone",
+    )
 
 
 class RotationOptimConfig(OptimConfig):

@@ -43,9 +43,15 @@ class TrainingDataError(SsvtpError):
 class ContractView(Dataset[Item]):
     """A dataset item reduced to the keys of the batch contract, with its dtypes."""
 
-    def __init__(self, inner: ContrastivePairs | RotationPairs, with_label: bool) -> None:
+    def __init__(
+        self,
+        inner: ContrastivePairs | RotationPairs,
+        with_label: bool,
+        groups: Sequence[int] | None = None,
+    ) -> None:
         self.inner = inner
         self.with_label = with_label
+        self.groups = groups  # each sample's collection round (batches of one surface)
 
     def __len__(self) -> int:
         return len(self.inner)
@@ -155,7 +161,8 @@ def build_training_data(
     fit, held = augment_config(config, True), augment_config(config, False)
 
     def pairs(indices: Sequence[int], aug: AugmentConfig) -> ContractView:
-        return ContractView(ContrastivePairs(reader, indices, config=aug, seed=seed), False)
+        rounds = [reader.refs[i].round for i in indices]
+        return ContractView(ContrastivePairs(reader, indices, config=aug, seed=seed), False, rounds)
 
     def rotations(indices: Sequence[int], aug: AugmentConfig) -> ContractView:
         return ContractView(RotationPairs(reader, indices, config=aug, seed=seed), True)

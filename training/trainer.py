@@ -25,7 +25,7 @@ import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -71,9 +71,25 @@ class EpochBatches(Sampler[list[int]]):
 
     The incomplete last global batch is dropped (a batch of one has a trivial InfoNCE loss); a
     dataset smaller than one batch makes a single batch of all it has.
+
+    With ``groups`` (each sample's collection round) and ``same_round_share`` > 0, that share
+    of every global batch comes from one round, the round chosen by what it has left, the rest
+    from the permutation; no sample comes twice in an epoch, so the last batches of an epoch,
+    when rounds run short, hold fewer pairs of one round. A random batch
+    of 256 from 60 surfaces seldom holds two pairs of one thread, so nothing in the loss tells a
+    knot from the thread it is tied in, or a towel's corner from its edge: pairs of one surface
+    are the negatives that do.
     """
 
-    def __init__(self, length: int, batch_size: int, seed: int, context: DistContext) -> None:
+    def __init__(
+        self,
+        length: int,
+        batch_size: int,
+        seed: int,
+        context: DistContext,
+        groups: Sequence[int] | None = None,
+        same_round_share: float = 0.0,
+    ) -> None:
         self.length, self.seed, self.context = length, seed, context
         global_batch = min(batch_size, length) // context.world * context.world
         if global_batch < context.world or global_batch < 2:
@@ -81,8 +97,12 @@ class EpochBatches(Sampler[list[int]]):
                 f"{length} samples cannot make a batch of at least 2 on each of "
                 f"{context.world} ranks"
             )
+        if groups is not None and len(groups) != length:
+            raise ValueError(f"{len(groups)} group labels for {length} samples")
         self.global_batch = global_batch
         self.local_batch = global_batch // context.world
+        self.same_round = round(same_round_share * global_batch) if groups else 0
+        self.groups = list(groups) if groups is not None else None
         self.epoch, self.start = 0, 0
 
     def steps_per_epoch(self) -> int:
@@ -94,13 +114,46 @@ class EpochBatches(Sampler[list[int]]):
     def __len__(self) -> int:
         return self.steps_per_epoch() - self.start
 
+    def _global_batches(self, generator: torch.Generator) -> list[list[int]]:
+        order = torch.randperm(self.length, generator=generator).tolist()
+        steps = self.steps_per_epoch()
+        if not self.same_round or self.groups is None:
+            size = self.global_batch
+            return [order[k * size : (k + 1) * size] for k in range(steps)]
+        left: dict[int, list[int]] = {}
+        for index in order:  # each round's samples in the permutation's order
+            left.setdefault(self.groups[index], []).append(index)
+        rounds = sorted(left)
+        used: set[int] = set()
+        rest = iter(order)
+        batches = []
+        for _ in range(steps):
+            sizes = torch.tensor([float(len(left[r])) for r in rounds])
+            pick = rounds[int(torch.multinomial(sizes + 1e-9, 1, generator=generator))]
+            fresh = [i for i in left[pick] if i not in used]  # what the rest has not taken
+            batch, left[pick] = fresh[: self.same_round], fresh[self.same_round :]
+            used.update(batch)
+            in_batch = set(batch)
+            while len(batch) < self.global_batch:
+                index = next(rest, None)
+                if index is None:  # the permutation ran out: start it again
+                    rest = iter(torch.randperm(self.length, generator=generator).tolist())
+                    used = set(in_batch)
+                    continue
+                if index not in used:
+                    batch.append(index)
+                    used.add(index)
+                    in_batch.add(index)
+            batches.append(batch)
+        return batches
+
     def __iter__(self) -> Iterator[list[int]]:
         generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
-        order = torch.randperm(self.length, generator=generator).tolist()
+        batches = self._global_batches(generator)
         rank = self.context.rank
         for step in range(self.start, self.steps_per_epoch()):
-            first = step * self.global_batch + rank * self.local_batch
-            yield order[first : first + self.local_batch]
+            first = rank * self.local_batch
+            yield batches[step][first : first + self.local_batch]
 
 
 # --- the two phases ---------------------------------------------------------------------------
@@ -317,7 +370,14 @@ def fit(
     optimizer = torch.optim.Adam(params, lr=optim.lr, weight_decay=optim.weight_decay)
     use_amp = run.amp and ctx.device.type == "cuda"
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
-    sampler = EpochBatches(len(train_data), optim.batch_size, run.seed, ctx)  # type: ignore[arg-type]
+    sampler = EpochBatches(
+        len(train_data),  # type: ignore[arg-type]
+        optim.batch_size,
+        run.seed,
+        ctx,
+        groups=getattr(train_data, "groups", None),
+        same_round_share=optim.same_round_share,
+    )
 
     epoch, start_step, global_step = 0, 0, 0
     losses: list[float] = []
