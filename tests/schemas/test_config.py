@@ -25,6 +25,7 @@ def test_quality_run_configs_load() -> None:
     assert settings.collector.target_pairs == 27000 and settings.collector.auto_reset
     rates = settings.rig.sim.scene.object_rates
     assert rates is not None and max(rates, key=lambda kind: rates[kind]) == "garment"
+    assert rates["knotted_thread"] > rates["thread"]  # knots for Table I: one a thread is few
     training = load_config(Settings, REPO / "ops" / "quality" / "tiny96.toml", environ={}).training
     assert (training.encoder.backbone, training.encoder.input_size) == ("tiny", 96)
     assert training.optim.epochs == 80 and training.rotation.optim.batch_size == 32
