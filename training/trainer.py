@@ -73,12 +73,12 @@ class EpochBatches(Sampler[list[int]]):
     dataset smaller than one batch makes a single batch of all it has.
 
     With ``groups`` (each sample's collection round) and ``same_round_share`` > 0, that share
-    of every global batch comes from one round, the round chosen by what it has left, the rest
-    from the permutation; no sample comes twice in an epoch, so the last batches of an epoch,
-    when rounds run short, hold fewer pairs of one round. A random batch
-    of 256 from 60 surfaces seldom holds two pairs of one thread, so nothing in the loss tells a
-    knot from the thread it is tied in, or a towel's corner from its edge: pairs of one surface
-    are the negatives that do.
+    of every global batch comes from one round, drawn in proportion to what it has not yet given
+    to a same-round share, the rest from the permutation; no sample comes twice in an epoch, so
+    the last batches of an epoch, when rounds run short, hold fewer pairs of one round. A random
+    batch of 256 from 60 surfaces seldom holds two pairs of one thread, so nothing in the loss
+    tells a knot from the thread it is tied in, or a towel's corner from its edge: pairs of one
+    surface are the negatives that do.
     """
 
     def __init__(
@@ -125,6 +125,8 @@ class EpochBatches(Sampler[list[int]]):
             left.setdefault(self.groups[index], []).append(index)
         rounds = sorted(left)
         used: set[int] = set()
+        # every sample the permutation passes is used, so the unused ones all lie ahead of it
+        # and steps * global_batch <= length: it cannot run out within the epoch
         rest = iter(order)
         batches = []
         for _ in range(steps):
@@ -133,17 +135,11 @@ class EpochBatches(Sampler[list[int]]):
             fresh = [i for i in left[pick] if i not in used]  # what the rest has not taken
             batch, left[pick] = fresh[: self.same_round], fresh[self.same_round :]
             used.update(batch)
-            in_batch = set(batch)
             while len(batch) < self.global_batch:
-                index = next(rest, None)
-                if index is None:  # the permutation ran out: start it again
-                    rest = iter(torch.randperm(self.length, generator=generator).tolist())
-                    used = set(in_batch)
-                    continue
+                index = next(rest)
                 if index not in used:
                     batch.append(index)
                     used.add(index)
-                    in_batch.add(index)
             batches.append(batch)
         return batches
 

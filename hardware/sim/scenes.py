@@ -168,12 +168,7 @@ class _Builder:
         knots = (
             ((line.length * float(self.rng.uniform(0.3, 0.7)), knot_mm / 1000),) if knot_mm else ()
         )
-        obj = Strand(
-            id=self._id(), line=line, diameter=0.001, albedo=albedo, stiffness=K_THREAD,
-            knots=knots, kind="thread", label=label,
-        )  # fmt: skip
-        self.add(obj)
-        return obj
+        return self._thread_strand(line, knots, albedo, label)
 
     def knotted_thread(self, x: float, y: float) -> Strand:
         """A black thread tied in knots of 1-3 mm every 15-30 mm, as the paper's operators laid
@@ -184,9 +179,15 @@ class _Builder:
         while at < line.length - 0.01:
             knots.append((at, float(self.rng.choice([1.0, 2.0, 3.0])) / 1000))
             at += float(self.rng.uniform(0.015, 0.03))
+        return self._thread_strand(line, tuple(knots), 0.05, "knotted black thread")
+
+    def _thread_strand(
+        self, line: Polyline, knots: tuple[tuple[float, float], ...], albedo: float, label: str
+    ) -> Strand:
+        """A 1 mm thread along ``line`` with ``knots`` (arc length, knot size), laid out."""
         obj = Strand(
-            id=self._id(), line=line, diameter=0.001, albedo=0.05, stiffness=K_THREAD,
-            knots=tuple(knots), kind="thread", label="knotted black thread",
+            id=self._id(), line=line, diameter=0.001, albedo=albedo, stiffness=K_THREAD,
+            knots=knots, kind="thread", label=label,
         )  # fmt: skip
         self.add(obj)
         return obj
