@@ -4,9 +4,9 @@ What a pair becomes (both 128 x 128, 0.125 mm/px, a 16 mm x 16 mm view):
 
 - Vision: the camera image (256 x 256 mono8, 32 mm: twice the tactile long side) is rotated about
   its centre, shifted and flipped, and the central 16 mm square is cut out. The crop's corners
-  lie 11.3 mm (+ 0.45 mm of shift) from the centre, inside the 16 mm half-width, so no border
-  ever shows, at any angle. Grayscale, replicated to 3 channels, no mean/std normalisation
-  (the original code's choices).
+  lie 11.3 mm (+ 0.45 mm of shift, or at most ``MAX_VISION_OFFSET_MM`` of a vision offset) from
+  the centre, inside the 16 mm half-width, so no border ever shows, at any angle. Grayscale,
+  replicated to 3 channels, no mean/std normalisation (the original code's choices).
 - Tactile: the 16 mm x 12 mm DIGIT image (320 x 240 rgb8) is padded with black to the same 16 mm
   square (the original code padded to square too), rotated, shifted, flipped and resized: the
   padding is the only border, and it is the sensor's own edge. With ``contact_gain`` set, the
@@ -50,6 +50,8 @@ import numpy.typing as npt
 import torch
 import torch.nn.functional as F  # noqa: N812  (torch's conventional alias)
 
+from schemas.training import MAX_VISION_OFFSET_MM
+
 Params = dict[str, torch.Tensor]
 U8 = npt.NDArray[np.uint8]
 F32 = npt.NDArray[np.float32]
@@ -81,6 +83,9 @@ class AugmentConfig:
     field_mm: float = 16.0  # output side, millimetres (the tactile long side)
     rotation_deg: float = 360.0  # angles drawn uniformly from [0, rotation_deg)
     translate: float = 0.02  # shift up to this fraction of the output side, per axis
+    # contrastive pairs only: the vision view's centre drawn uniformly from a disc of this radius
+    # (mm) about the contact centre instead of the small shift; None: the shift alone
+    vision_offset_mm: float | None = None
     hflip_p: float = 0.5
     vision_jitter: Jitter = field(default=VISION_JITTER)
     tactile_jitter: Jitter = field(default=TACTILE_JITTER)
@@ -89,6 +94,14 @@ class AugmentConfig:
     geometry: bool = True  # False: no rotation, shift or flip (evaluation)
     color: bool = True  # False: no colour jitter (evaluation)
     contact_gain: float | None = None  # set: the tactile input is the contact image
+
+    def __post_init__(self) -> None:
+        offset = self.vision_offset_mm
+        if offset is not None and not 0.0 <= offset <= MAX_VISION_OFFSET_MM:
+            raise ValueError(
+                f"vision_offset_mm must lie in [0, {MAX_VISION_OFFSET_MM}] (a larger offset "
+                f"shows the camera patch's border), not {offset}"
+            )
 
     @property
     def bin_deg(self) -> float:
@@ -135,6 +148,13 @@ def _jitter_factors(rng: np.random.Generator, jitter: Jitter) -> np.ndarray:
     )
 
 
+def offset_in_disc(rng: np.random.Generator, radius_mm: float) -> npt.NDArray[np.float64]:
+    """A point drawn uniformly from the disc of ``radius_mm`` about the origin (x, y, mm)."""
+    r = radius_mm * math.sqrt(rng.random())
+    a = rng.uniform(0.0, 2.0 * math.pi)
+    return np.array([r * math.cos(a), r * math.sin(a)])
+
+
 def draw_params(
     rng: np.random.Generator,
     config: AugmentConfig,
@@ -144,9 +164,11 @@ def draw_params(
 ) -> Params:
     """One sample's parameters.
 
-    Contrastive pairs: rotation, shift and flip independent per modality (appendix). Rotation
-    pairs: one rotation and flip for both, then a relative rotation of the tactile image only,
-    whose bin is the label.
+    Contrastive pairs: rotation, shift and flip independent per modality (appendix); with
+    ``vision_offset_mm`` the vision view is moved off the contact centre (so a pair cannot be
+    matched by where in the view a feature lies, only by what it is). Rotation pairs: one
+    rotation and flip for both, then a relative rotation of the tactile image only, whose bin
+    is the label.
     """
     shift = config.translate * config.field_mm
     geometry = config.geometry
@@ -162,6 +184,8 @@ def draw_params(
         t_flip = bool(rng.random() < config.hflip_p) if geometry else False
     v_shift = rng.uniform(-shift, shift, 2) if geometry else np.zeros(2)
     t_shift = rng.uniform(-shift, shift, 2) if geometry else np.zeros(2)
+    if geometry and not rotation_pair and config.vision_offset_mm is not None:
+        v_shift = offset_in_disc(rng, config.vision_offset_mm)
     ones = np.array([1.0, 1.0, 1.0, 0.0], np.float32)
     v_color = _jitter_factors(rng, config.vision_jitter) if config.color else ones
     t_color = _jitter_factors(rng, config.tactile_jitter_ranges()) if config.color else ones

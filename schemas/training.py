@@ -90,6 +90,28 @@ class EncoderConfig(BaseModel):
         return self.tactile_contact_gain if self.tactile_input == "contact" else None
 
 
+# The largest vision offset that never shows a border: the 32 mm camera patch's half-width less
+# the half-diagonal of the 16 mm view turned any way (16 - 8 sqrt 2 = 4.69 mm).
+MAX_VISION_OFFSET_MM = 4.6
+
+
+class AugmentationConfig(BaseModel):
+    """What the contrastive pairs' augmentations vary beyond the paper's (appendix) set."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    vision_offset_mm: float | None = Field(
+        None,
+        ge=0.0,
+        le=MAX_VISION_OFFSET_MM,
+        description="move each contrastive pair's vision view off the contact centre, "
+        "uniformly within a disc of this radius (mm), so the encoders cannot match a pair by "
+        "where in the view a thread, edge or seam lies and must match it by what lies there "
+        "(a knot on it, a corner); null: the paper's small shift (0.32 mm). Rotation pairs are "
+        "never offset",
+    )
+
+
 class LossConfig(BaseModel):
     """InfoNCE over the B x B similarity matrix of a batch.
 
@@ -201,6 +223,7 @@ class TrainingConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     encoder: EncoderConfig = Field(default_factory=EncoderConfig)
+    augment: AugmentationConfig = Field(default_factory=AugmentationConfig)
     loss: LossConfig = Field(default_factory=LossConfig)
     optim: OptimConfig = Field(default_factory=OptimConfig)
     rotation: RotationConfig = Field(default_factory=RotationConfig)

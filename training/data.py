@@ -77,6 +77,7 @@ def augment_config(config: TrainingConfig, train: bool) -> AugmentConfig:
         geometry=train,
         color=train,
         contact_gain=config.encoder.contact_gain,
+        vision_offset_mm=config.augment.vision_offset_mm if train else None,
     )
 
 

@@ -34,6 +34,7 @@ from dataset.manifest import Manifest
 from dataset.reader import ShardReader
 from dataset.torch_datasets import ContrastivePairs, RotationPairs, augment_on_device
 from dataset.versions import DatasetStore
+from schemas.training import MAX_VISION_OFFSET_MM
 
 
 @pytest.fixture(scope="module")
@@ -196,3 +197,50 @@ def test_contrastive_rotations_are_independent_per_modality() -> None:
     assert not torch.allclose(params["v_angle"], params["t_angle"])
     assert bool((params["v_flip"] != params["t_flip"]).any())
     assert float(params["v_shift"].abs().max()) <= 0.02 * 16.0
+
+
+def test_a_vision_offset_moves_only_contrastive_vision_views_within_its_disc() -> None:
+    config = AugmentConfig(vision_offset_mm=4.0)
+    rng = np.random.default_rng(3)
+    pairs = stack_params([draw_params(rng, config, 0.125, 0.125) for _ in range(400)])
+    radius = pairs["v_shift"].norm(dim=1)
+    assert float(radius.max()) <= 4.0 and float(radius.max()) > 3.8  # out to the disc's rim
+    assert float((radius < 2.0).float().mean()) == pytest.approx(0.25, abs=0.07)  # uniform area
+    assert float(pairs["t_shift"].abs().max()) <= 0.02 * 16.0  # the tactile view stays put
+    turns = stack_params(
+        [draw_params(rng, config, 0.125, 0.125, rotation_pair=True) for _ in range(100)]
+    )
+    assert float(turns["v_shift"].abs().max()) <= 0.02 * 16.0  # rotation pairs never offset
+    still = replace(config, geometry=False)
+    assert float(draw_params(rng, still, 0.125, 0.125)["v_shift"].abs().max()) == 0.0
+
+
+def test_the_largest_vision_offset_shows_no_border_and_a_larger_one_is_refused() -> None:
+    config = AugmentConfig(color=False, vision_offset_mm=MAX_VISION_OFFSET_MM)
+    camera = np.full((256, 256), 200, np.uint8)
+    tactile, tactile_mm = prescale(np.full((320, 240, 3), 200, np.uint8), 0.05, config)
+    rng = np.random.default_rng(1)
+    for _ in range(60):
+        params = draw_params(rng, config, 0.125, tactile_mm)
+        vision, _ = apply_numpy(camera, tactile, params, config)
+        assert float(vision.min()) > 0.75
+    with pytest.raises(ValueError, match="vision_offset_mm"):
+        AugmentConfig(vision_offset_mm=5.0)
+
+
+def test_a_vision_offset_moves_the_camera_content_by_that_much() -> None:
+    cam, tac = _blob_pair()
+    config = AugmentConfig(color=False, translate=0.0, hflip_p=0.0, rotation_deg=0.0)
+    tac, tac_mm = prescale(tac, 0.05, config)
+    rng = np.random.default_rng(5)
+    plain = draw_params(rng, config, 0.125, tac_mm)
+    moved = draw_params(rng, replace(config, vision_offset_mm=3.0), 0.125, tac_mm)
+    centroids = []
+    for params in (plain, moved):
+        vision, _ = apply_numpy(cam, tac, params, config)
+        ys, xs = np.nonzero(vision[0].numpy() > 0.5)
+        centroids.append(np.array([xs.mean(), ys.mean()]) * 16.0 / config.size)
+    shift = np.asarray(moved["v_shift"]) - np.asarray(plain["v_shift"])
+    assert np.linalg.norm(centroids[1] - centroids[0]) == pytest.approx(
+        float(np.linalg.norm(shift)), abs=0.3
+    )

@@ -65,6 +65,10 @@ def test_backend_chosen_by_name_from_config(tmp_path: Path) -> None:
         ("[collector]\nseed = 1.5\n", r"collector\.seed: Input should be a valid integer"),
         ("[rig.mount]\ndx = 0.0\ndz2 = 1\n", r"rig\.mount\.dz2 is not a known setting"),
         ("collector = 5\n", r"collector must be a table of settings \(\[collector\]\), not 5"),
+        (
+            "[training.augment]\nvision_offset_mm = 6.0\n",
+            r"training\.augment\.vision_offset_mm: Input should be less than or equal to 4\.6",
+        ),
     ],
 )
 def test_bad_values_read_like_sentences(tmp_path: Path, text: str, expected: str) -> None:

@@ -187,3 +187,15 @@ def test_the_tactile_input_chooses_contact_images_or_raw_frames() -> None:
     assert view_config(model_spec(contact, with_rotation=False)).contact_gain == 2.0
     assert augment_config(frame, train=True).contact_gain is None
     assert view_config(model_spec(frame, with_rotation=False)).contact_gain is None
+
+
+def test_the_vision_offset_reaches_training_views_only() -> None:
+    from schemas.config import validate_config
+    from schemas.training import TrainingConfig
+    from training.data import augment_config
+
+    config = validate_config(TrainingConfig, {"augment": {"vision_offset_mm": 4}})
+    assert augment_config(config, train=True).vision_offset_mm == 4.0
+    assert augment_config(config, train=False).vision_offset_mm is None
+    plain = validate_config(TrainingConfig, {})
+    assert augment_config(plain, train=True).vision_offset_mm is None
