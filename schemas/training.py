@@ -152,6 +152,14 @@ class OptimConfig(BaseModel):
         "pairs of one surface, its cloth, threads and towels, told apart by what differs), the "
         "rest from the seeded permutation; 0: every batch from the permutation alone",
     )
+    same_round_neighbours: int = Field(
+        0,
+        ge=0,
+        le=256,
+        description="with same_round_share: make the round's share of clusters of this many "
+        "spatial neighbours (nearest by the collector's tactile poses), so that a knot's pair "
+        "meets its own thread's and a corner its towel's edges; 0: the round's pairs at random",
+    )
 
 
 class RotationOptimConfig(OptimConfig):

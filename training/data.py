@@ -48,10 +48,12 @@ class ContractView(Dataset[Item]):
         inner: ContrastivePairs | RotationPairs,
         with_label: bool,
         groups: Sequence[int] | None = None,
+        positions: Sequence[tuple[float, float]] | None = None,
     ) -> None:
         self.inner = inner
         self.with_label = with_label
         self.groups = groups  # each sample's collection round (batches of one surface)
+        self.positions = positions  # each sample's tactile x, y (batches of neighbours)
 
     def __len__(self) -> int:
         return len(self.inner)
@@ -161,16 +163,19 @@ def build_training_data(
     seed = config.run.seed if seed is None else seed
     fit, held = augment_config(config, True), augment_config(config, False)
 
-    def pairs(indices: Sequence[int], aug: AugmentConfig) -> ContractView:
+    def pairs(indices: Sequence[int], aug: AugmentConfig, fit: bool = False) -> ContractView:
         rounds = [reader.refs[i].round for i in indices]
-        return ContractView(ContrastivePairs(reader, indices, config=aug, seed=seed), False, rounds)
+        wanted = fit and config.optim.same_round_share > 0 and config.optim.same_round_neighbours
+        positions = tactile_positions(reader, indices) if wanted else None
+        inner = ContrastivePairs(reader, indices, config=aug, seed=seed)
+        return ContractView(inner, False, rounds, positions)
 
     def rotations(indices: Sequence[int], aug: AugmentConfig) -> ContractView:
         return ContractView(RotationPairs(reader, indices, config=aug, seed=seed), True)
 
     with_rotation = config.rotation.enabled
     data = TrainingData(
-        pairs_train=pairs(train, fit),
+        pairs_train=pairs(train, fit, fit=True),
         pairs_val=pairs(val, held),
         rotation_train=rotations(train, fit) if with_rotation else None,
         rotation_val=rotations(val, held) if with_rotation else None,
@@ -178,6 +183,20 @@ def build_training_data(
     )
     check_contract(data, config)
     return Built(data, manifest, reader, len(train), len(val))
+
+
+def tactile_positions(
+    reader: ShardReader, indices: Sequence[int]
+) -> list[tuple[float, float]] | None:
+    """Each sample's tactile contact x, y from its record (about 1 ms a sample: the record is
+    read without its images); None where any pose is unknown (imported samples)."""
+    positions = []
+    for i in indices:
+        record = reader.record(i)
+        if not (record.poses_known and record.source == "collected"):
+            return None  # an imported record holds placeholders, not measurements
+        positions.append((record.tactile_pose.x, record.tactile_pose.y))
+    return positions
 
 
 def check_contract(data: TrainingData, config: TrainingConfig) -> None:

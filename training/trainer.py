@@ -31,6 +31,7 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
@@ -78,7 +79,10 @@ class EpochBatches(Sampler[list[int]]):
     the last batches of an epoch, when rounds run short, hold fewer pairs of one round. A random
     batch of 256 from 60 surfaces seldom holds two pairs of one thread, so nothing in the loss
     tells a knot from the thread it is tied in, or a towel's corner from its edge: pairs of one
-    surface are the negatives that do.
+    surface are the negatives that do. With ``positions`` (each sample's tactile x, y) and
+    ``neighbours`` > 1, the round's share is made of clusters of that many spatial neighbours
+    (a sample of the permutation and its nearest unused ones), so the pairs beside a knot, on
+    its own thread and cloth, are among its negatives.
     """
 
     def __init__(
@@ -89,6 +93,8 @@ class EpochBatches(Sampler[list[int]]):
         context: DistContext,
         groups: Sequence[int] | None = None,
         same_round_share: float = 0.0,
+        positions: Sequence[tuple[float, float]] | None = None,
+        neighbours: int = 0,
     ) -> None:
         self.length, self.seed, self.context = length, seed, context
         global_batch = min(batch_size, length) // context.world * context.world
@@ -99,10 +105,14 @@ class EpochBatches(Sampler[list[int]]):
             )
         if groups is not None and len(groups) != length:
             raise ValueError(f"{len(groups)} group labels for {length} samples")
+        if positions is not None and len(positions) != length:
+            raise ValueError(f"{len(positions)} positions for {length} samples")
         self.global_batch = global_batch
         self.local_batch = global_batch // context.world
         self.same_round = round(same_round_share * global_batch) if groups else 0
         self.groups = list(groups) if groups is not None else None
+        self.positions = np.asarray(positions, np.float64) if positions is not None else None
+        self.neighbours = neighbours if self.positions is not None else 0
         self.epoch, self.start = 0, 0
 
     def steps_per_epoch(self) -> int:
@@ -133,7 +143,10 @@ class EpochBatches(Sampler[list[int]]):
             sizes = torch.tensor([float(len(left[r])) for r in rounds])
             pick = rounds[int(torch.multinomial(sizes + 1e-9, 1, generator=generator))]
             fresh = [i for i in left[pick] if i not in used]  # what the rest has not taken
-            batch, left[pick] = fresh[: self.same_round], fresh[self.same_round :]
+            if self.neighbours:
+                batch, left[pick] = self._clusters(fresh)
+            else:
+                batch, left[pick] = fresh[: self.same_round], fresh[self.same_round :]
             used.update(batch)
             while len(batch) < self.global_batch:
                 index = next(rest)
@@ -142,6 +155,21 @@ class EpochBatches(Sampler[list[int]]):
                     used.add(index)
             batches.append(batch)
         return batches
+
+    def _clusters(self, fresh: list[int]) -> tuple[list[int], list[int]]:
+        """The round's share as clusters: the next sample of the permutation and its
+        ``neighbours - 1`` nearest unused ones, until the share is full; and what is left."""
+        assert self.positions is not None
+        chosen: list[int] = []
+        remaining = list(fresh)
+        while remaining and len(chosen) < self.same_round:
+            seed, others = remaining[0], np.asarray(remaining[1:], np.int64)
+            size = min(self.neighbours, self.same_round - len(chosen)) - 1
+            distance = np.linalg.norm(self.positions[others] - self.positions[seed], axis=1)
+            near = set(others[np.argsort(distance, kind="stable")[:size]].tolist())
+            chosen += [seed, *(i for i in remaining[1:] if i in near)]
+            remaining = [i for i in remaining[1:] if i not in near]
+        return chosen, remaining
 
     def __iter__(self) -> Iterator[list[int]]:
         generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
@@ -373,6 +401,8 @@ def fit(
         ctx,
         groups=getattr(train_data, "groups", None),
         same_round_share=optim.same_round_share,
+        positions=getattr(train_data, "positions", None),
+        neighbours=optim.same_round_neighbours,
     )
 
     epoch, start_step, global_step = 0, 0, 0

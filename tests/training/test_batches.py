@@ -55,3 +55,33 @@ def test_same_round_batches_are_seeded_and_split_over_ranks() -> None:
 def test_group_labels_must_cover_every_sample() -> None:
     with pytest.raises(ValueError, match="group labels"):
         EpochBatches(1000, 64, 0, DistContext(0, 1, 0, CPU), ROUNDS[:10], 0.5)
+
+
+def test_with_positions_the_round_share_comes_as_clusters_of_neighbours() -> None:
+    # each round a 10 x 10 grid at 2 cm, as the collector's
+    grid = [(0.02 * (i % 10), 0.02 * ((i // 10) % 10)) for i in range(1000)]
+    ctx = DistContext(0, 1, 0, CPU)
+    sampler = EpochBatches(
+        1000, 64, seed=1, context=ctx, groups=ROUNDS, same_round_share=0.5,
+        positions=grid, neighbours=8,
+    )  # fmt: skip
+    batches = _epoch(sampler)
+    assert all(len(b) == 64 and len(set(b)) == 64 for b in batches)
+    assert len({i for b in batches for i in b}) == 15 * 64  # still each sample at most once
+
+    def spread(cluster: list[int]) -> float:
+        xy = torch.tensor([grid[i] for i in cluster])
+        return float(torch.cdist(xy, xy).max())
+
+    first = batches[0][:32]  # the round's share: four clusters of 8
+    assert len({ROUNDS[i] for i in first}) == 1
+    clusters = [first[k : k + 8] for k in range(0, 32, 8)]
+    assert max(spread(c) for c in clusters) <= 0.07  # 8 nearest on a 2 cm grid: within 7 cm
+    plain = EpochBatches(1000, 64, seed=1, context=ctx, groups=ROUNDS, same_round_share=0.5)
+    random_share = _epoch(plain)[0][:32]
+    assert spread(random_share[:8]) > 0.07  # a round's pairs at random lie across its surface
+    # without positions the setting changes nothing
+    again = EpochBatches(
+        1000, 64, seed=1, context=ctx, groups=ROUNDS, same_round_share=0.5, neighbours=8
+    )
+    assert _epoch(again) == _epoch(plain)

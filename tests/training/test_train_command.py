@@ -295,3 +295,25 @@ def test_user_mistakes_are_one_line(
     err = capsys.readouterr().err.strip()
     assert err.startswith("ssvtp: error:") and needle in err, err
     assert len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+def test_neighbour_batches_read_each_training_pair_s_tactile_position(collected: Path) -> None:
+    from schemas.config import validate_config
+    from schemas.training import TrainingConfig
+    from training.data import build_training_data, dataset_version
+
+    manifest = dataset_version(collected)
+    optim = {"same_round_share": 0.5, "same_round_neighbours": 4}
+    config = validate_config(TrainingConfig, {"encoder": {"backbone": "tiny"}, "optim": optim})
+    built = build_training_data(config, collected, manifest)
+    train = built.data.pairs_train
+    positions = getattr(train, "positions", None)
+    assert positions is not None and len(positions) == built.train_samples
+    for k in (0, len(positions) - 1):
+        index = train.inner.indices[k]  # type: ignore[attr-defined]
+        record = built.reader.record(index)
+        assert positions[k] == (record.tactile_pose.x, record.tactile_pose.y)
+    assert getattr(built.data.pairs_val, "positions", None) is None  # validation draws no batches
+    plain = validate_config(TrainingConfig, {"encoder": {"backbone": "tiny"}})
+    unclustered = build_training_data(plain, collected, manifest).data.pairs_train
+    assert getattr(unclustered, "positions", None) is None
