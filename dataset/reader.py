@@ -113,7 +113,7 @@ class Sample:
 
     @property
     def poses_known(self) -> bool:
-        return self.record.poses_known and self.record.source == "collected"
+        return self.record.measured
 
     @property
     def camera_pose(self) -> Pose | None:

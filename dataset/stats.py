@@ -101,7 +101,7 @@ def compute_statistics(
             n_train += 1
             camera.add(cam)
             tactile.add(tac)
-        if record.poses_known and record.source == "collected":
+        if record.measured:
             forces.append(record.contact_force_n)
         else:
             n_imported += 1

@@ -315,7 +315,7 @@ def verify_shard(path: Path, entry: ShardEntry | None = None) -> ShardCheck:
                 record.round == scan.round.round,
                 f"{where}: round {record.round} in a shard of round {scan.round.round}",
             )
-        if record.source == "collected" and record.poses_known:
+        if record.measured:
             check(record.quality.aligned is not False, f"{where}: flagged as misaligned")
             offset = record.camera_pose.distance_xy(record.tactile_pose)
             check(

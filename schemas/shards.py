@@ -115,6 +115,12 @@ class SampleRecord(BaseModel):
     caption: str = Field("", description="free-text caption (the public layout's column)")
     origin: str | None = Field(None, description="where an imported sample came from")
 
+    @property
+    def measured(self) -> bool:
+        """Whether the poses, jitter, force and timestamps are the rig's measurements (a
+        collected sample), not an import's placeholders."""
+        return self.poses_known and self.source == "collected"
+
 
 class SkipRecord(BaseModel):
     """A grid point given up after its retry: it is never visited again in its round."""

@@ -163,19 +163,23 @@ def build_training_data(
     seed = config.run.seed if seed is None else seed
     fit, held = augment_config(config, True), augment_config(config, False)
 
-    def pairs(indices: Sequence[int], aug: AugmentConfig, fit: bool = False) -> ContractView:
+    def pairs(
+        indices: Sequence[int],
+        aug: AugmentConfig,
+        positions: Sequence[tuple[float, float]] | None = None,
+    ) -> ContractView:
         rounds = [reader.refs[i].round for i in indices]
-        wanted = fit and config.optim.same_round_share > 0 and config.optim.same_round_neighbours
-        positions = tactile_positions(reader, indices) if wanted else None
         inner = ContrastivePairs(reader, indices, config=aug, seed=seed)
         return ContractView(inner, False, rounds, positions)
 
     def rotations(indices: Sequence[int], aug: AugmentConfig) -> ContractView:
         return ContractView(RotationPairs(reader, indices, config=aug, seed=seed), True)
 
+    optim = config.optim
+    clustered = optim.same_round_share > 0 and optim.same_round_neighbours > 0
     with_rotation = config.rotation.enabled
     data = TrainingData(
-        pairs_train=pairs(train, fit, fit=True),
+        pairs_train=pairs(train, fit, tactile_positions(reader, train) if clustered else None),
         pairs_val=pairs(val, held),
         rotation_train=rotations(train, fit) if with_rotation else None,
         rotation_val=rotations(val, held) if with_rotation else None,
@@ -193,8 +197,8 @@ def tactile_positions(
     positions = []
     for i in indices:
         record = reader.record(i)
-        if not (record.poses_known and record.source == "collected"):
-            return None  # an imported record holds placeholders, not measurements
+        if not record.measured:
+            return None
         positions.append((record.tactile_pose.x, record.tactile_pose.y))
     return positions
 
