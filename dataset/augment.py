@@ -42,7 +42,7 @@ DataLoader worker; the images are augmented there (CPU) or, batched, on the GPU 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -206,6 +206,24 @@ def draw_params(
         ),
         "camera_mm_per_px": torch.tensor(camera_mm_per_px, dtype=torch.float32),
         "tactile_mm_per_px": torch.tensor(tactile_mm_per_px, dtype=torch.float32),
+    }
+
+
+def self_view_params(
+    rng: np.random.Generator, config: AugmentConfig, crop: tuple[float, float]
+) -> Params:
+    """The second tactile view's parameters (the within-modality term): its own rotation, flip
+    and colour jitter, and a square crop whose side is a fraction drawn from ``crop`` of the
+    field, centred anywhere that keeps it inside the field (before the turn)."""
+    side = rng.uniform(*crop)
+    reach = (1.0 - side) * config.field_mm / 2.0
+    return {
+        "angle": torch.tensor(rng.uniform(0.0, config.rotation_deg), dtype=torch.float32),
+        "flip": torch.tensor(bool(rng.random() < config.hflip_p)),
+        "shift": torch.from_numpy(rng.uniform(-reach, reach, 2).astype(np.float32)),
+        "field_mm": torch.tensor(side * config.field_mm, dtype=torch.float32),
+        "color": torch.from_numpy(_jitter_factors(rng, config.tactile_jitter_ranges())),
+        "order": torch.from_numpy(rng.permutation(4)),
     }
 
 
@@ -570,6 +588,34 @@ def apply_numpy(
     if config.vision_channels == 3:
         vision_t = vision_t.expand(3, -1, -1)
     return vision_t, torch.from_numpy(np.ascontiguousarray(touch.transpose(2, 0, 1)))
+
+
+def self_view_size(config: AugmentConfig) -> int:
+    """The second tactile view's side in pixels: two thirds of the output's, so a crop of half
+    to four fifths of the field keeps about the first view's scale (0.75-1.2x) instead of being
+    blown up, and costs the encoder under half a view."""
+    return max(16, round(config.size * 2 / 3))
+
+
+def tactile_self_view(
+    tactile: U8, tactile_mm_per_px: float, params: Params, config: AugmentConfig
+) -> torch.Tensor:
+    """One prescaled tactile image -> the second view of :func:`self_view_params`: float32
+    (3, s, s) in [0, 1], s = :func:`self_view_size`."""
+    p = {k: v.numpy() for k, v in params.items()}
+    cropped = replace(config, field_mm=float(p["field_mm"]), size=self_view_size(config))
+    touch_u8 = _warp_numpy(
+        tactile,
+        tactile_mm_per_px,
+        float(p["angle"]),
+        p["shift"],
+        bool(p["flip"]),
+        cropped,
+        config.tactile_border,
+    )
+    touch = touch_u8.astype(np.float32) * np.float32(1.0 / 255.0)
+    touch = _jitter_numpy(touch, p["color"], p["order"])
+    return torch.from_numpy(np.ascontiguousarray(touch.transpose(2, 0, 1)))
 
 
 def stack_params(items: list[Params]) -> Params:

@@ -29,6 +29,8 @@ from dataset.augment import (
     contact_image,
     draw_params,
     prescale,
+    self_view_params,
+    tactile_self_view,
 )
 from dataset.reader import ShardReader
 
@@ -100,7 +102,41 @@ class _PairDataset(Dataset[Item]):
 
 
 class ContrastivePairs(_PairDataset):
-    """(vision, tactile) at 128 x 128 with independent augmentations per modality."""
+    """(vision, tactile) at 128 x 128 with independent augmentations per modality.
+
+    ``self_crop`` set: each item also carries ``tactile_2``, a second view of the same tactile
+    image (:func:`dataset.augment.self_view_params`: a crop of that range of the field, its own
+    turn and jitter) for a within-modality loss term; its draws come from their own generator,
+    so the pair itself is the same with or without it. CPU augmentation only.
+    """
+
+    def __init__(
+        self,
+        reader: ShardReader,
+        indices: Sequence[int] | None = None,
+        *,
+        config: AugmentConfig | None = None,
+        seed: int = 0,
+        augment: str = "cpu",
+        self_crop: tuple[float, float] | None = None,
+    ) -> None:
+        super().__init__(reader, indices, config=config, seed=seed, augment=augment)
+        if self_crop is not None and augment != "cpu":
+            raise ValueError("a second tactile view (self_crop) needs augment='cpu'")
+        self.self_crop = self_crop
+
+    def __getitem__(self, position: int) -> Item:
+        if self.self_crop is None:
+            return super().__getitem__(position)
+        camera, tactile, params = self._raw(position)
+        vision, touch = apply_numpy(camera, tactile, params, self.config)
+        index = int(params["index"])
+        rng = np.random.default_rng([self.seed, self.epoch, index, 1])
+        second = self_view_params(rng, self.config, self.self_crop)
+        tactile_mm = float(params["tactile_mm_per_px"])
+        item = self._item(vision, touch, params)
+        item["tactile_2"] = tactile_self_view(tactile, tactile_mm, second, self.config)
+        return item
 
 
 class RotationPairs(_PairDataset):

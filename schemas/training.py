@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from typing import Any, Literal
 
-from pydantic import AliasChoices, BaseModel, ConfigDict, Field, model_validator
+from pydantic import AliasChoices, BaseModel, ConfigDict, Field, field_validator, model_validator
 
 BackboneName = Literal[
     "regnet_y_800mf", "regnet_y_400mf", "regnet_y_1_6gf", "resnet18", "resnet10_narrow", "tiny"
@@ -110,6 +110,23 @@ class AugmentationConfig(BaseModel):
         "(a knot on it, a corner); null: the paper's small shift (0.32 mm). Rotation pairs are "
         "never offset",
     )
+    tactile_self_crop: tuple[float, float] = Field(
+        (0.5, 0.8),
+        strict=False,  # TOML and JSON give a list
+        description="with [training.loss] tactile_self_weight: the side of the second tactile "
+        "view, a square crop of the first's field turned, shifted and flipped anew, drawn "
+        "uniformly from this range of fractions of the field, at two thirds of the input side "
+        "(about the first view's scale): matching a part of a contact to the whole needs what "
+        "lies there (a knot's ring on its thread), not where in the view it lies",
+    )
+
+    @field_validator("tactile_self_crop")
+    @classmethod
+    def _crop_range(cls, value: tuple[float, float]) -> tuple[float, float]:
+        low, high = value
+        if not 0.1 <= low <= high <= 1.0:
+            raise ValueError(f"must be [low, high] with 0.1 <= low <= high <= 1, not {list(value)}")
+        return value
 
 
 class LossConfig(BaseModel):
@@ -133,6 +150,16 @@ class LossConfig(BaseModel):
     temperature: float = Field(0.07, gt=0.001, le=100.0, description="initial, if learnable")
     learnable_temperature: bool = True
     max_scale: float = Field(100.0, gt=1.0, description="clamp of a learnable logit scale")
+    tactile_self_weight: float = Field(
+        0.0,
+        ge=0.0,
+        le=10.0,
+        description="weight of a within-modality term beside the cross-modal one: symmetric "
+        "InfoNCE between each tactile view and a second view of the same contact (a smaller "
+        "crop, [training.augment] tactile_self_crop), so the tactile encoder tells the batch's "
+        "contacts apart by what the gel shows even where the camera does not make it needed; "
+        "0: the cross-modal loss alone. Costs a second tactile view a sample (training only)",
+    )
 
 
 class OptimConfig(BaseModel):

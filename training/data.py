@@ -64,6 +64,8 @@ class ContractView(Dataset[Item]):
     def __getitem__(self, position: int) -> Item:
         item = self.inner[position]
         out: Item = {"vision": item["vision"], "tactile": item["tactile"]}
+        if "tactile_2" in item:
+            out["tactile_2"] = item["tactile_2"]
         if self.with_label:
             out["label"] = item["label"].to(torch.int64)
         return out
@@ -167,9 +169,10 @@ def build_training_data(
         indices: Sequence[int],
         aug: AugmentConfig,
         positions: Sequence[tuple[float, float]] | None = None,
+        self_crop: tuple[float, float] | None = None,
     ) -> ContractView:
         rounds = [reader.refs[i].round for i in indices]
-        inner = ContrastivePairs(reader, indices, config=aug, seed=seed)
+        inner = ContrastivePairs(reader, indices, config=aug, seed=seed, self_crop=self_crop)
         return ContractView(inner, False, rounds, positions)
 
     def rotations(indices: Sequence[int], aug: AugmentConfig) -> ContractView:
@@ -179,7 +182,12 @@ def build_training_data(
     clustered = optim.same_round_share > 0 and optim.same_round_neighbours > 0
     with_rotation = config.rotation.enabled
     data = TrainingData(
-        pairs_train=pairs(train, fit, tactile_positions(reader, train) if clustered else None),
+        pairs_train=pairs(
+            train,
+            fit,
+            tactile_positions(reader, train) if clustered else None,
+            config.augment.tactile_self_crop if config.loss.tactile_self_weight > 0 else None,
+        ),
         pairs_val=pairs(val, held),
         rotation_train=rotations(train, fit) if with_rotation else None,
         rotation_val=rotations(val, held) if with_rotation else None,

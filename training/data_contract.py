@@ -10,6 +10,9 @@ Images (S = the configured input side, 128 by default):
   code); the vision encoder replicates it to 3 channels itself, so a dataset never has to.
 - ``tactile``: float32 (3, S, S), RGB in [0, 1], already padded to square, rotated and resized
   as the dataset's preprocessing decides.
+- ``tactile_2`` (optional, contrastive only): float32 (3, s, s), a second view of the same
+  tactile image, any square side, for the within-modality term (``[training.loss]
+  tactile_self_weight``).
 - ``label`` (rotation only): int64 scalar, the bin of the rotation applied to the tactile image
   relative to the vision image, computed with :func:`schemas.training.angle_to_bin` (bin k is
   centred on k * 360/N_b degrees, counter-clockwise positive as torchvision's ``rotate``).
@@ -44,6 +47,7 @@ class RotationSample(TypedDict):
 class PairBatch(TypedDict):
     vision: torch.Tensor  # (B, 1, S, S)
     tactile: torch.Tensor  # (B, 3, S, S)
+    tactile_2: NotRequired[torch.Tensor]  # (B, 3, S, S): a second view, the within-modality term
 
 
 class RotationBatch(TypedDict):
@@ -82,7 +86,16 @@ def check_pair_batch(batch: Any, size: int | None = None) -> PairBatch:
         raise BatchContractError(
             f"vision and tactile batch sizes differ ({vision.shape[0]} vs {tactile.shape[0]})"
         )
-    return {"vision": vision, "tactile": tactile}
+    out: PairBatch = {"vision": vision, "tactile": tactile}
+    if "tactile_2" in batch:
+        second = _check_image(batch, "tactile_2", 3, None)
+        if second.shape[0] != tactile.shape[0] or second.shape[2] != second.shape[3]:
+            raise BatchContractError(
+                f"batch['tactile_2'] must be (B, 3, s, s) with B = {tactile.shape[0]}, got "
+                f"{tuple(second.shape)}"
+            )
+        out["tactile_2"] = second
+    return out
 
 
 def check_rotation_batch(batch: Any, n_bins: int, size: int | None = None) -> RotationBatch:

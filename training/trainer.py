@@ -222,8 +222,14 @@ class ContrastivePhase:
         pair = check_pair_batch(batch, self.config.encoder.input_size)
         v = wrapped["vision"](pair["vision"].to(ctx.device, non_blocking=True))
         t = wrapped["tactile"](pair["tactile"].to(ctx.device, non_blocking=True))
+        second = pair.get("tactile_2")  # smaller than the first view: a pass of its own
+        t2 = None if second is None else wrapped["tactile"](second.to(ctx.device))
         # negatives from every rank: the loss is the one of the global batch, as on one GPU
-        loss: torch.Tensor = self.extras["loss"](gather_with_grad(v, ctx), gather_with_grad(t, ctx))
+        loss: torch.Tensor = self.extras["loss"](
+            gather_with_grad(v, ctx),
+            gather_with_grad(t, ctx),
+            None if t2 is None else gather_with_grad(t2, ctx),
+        )
         return loss
 
     @torch.no_grad()

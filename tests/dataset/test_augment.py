@@ -27,8 +27,12 @@ from dataset.augment import (
     draw_params,
     prescale,
     rotation_label,
+    self_view_params,
+    self_view_size,
     stack_params,
+    tactile_self_view,
     to_float_nchw,
+    view,
 )
 from dataset.manifest import Manifest
 from dataset.reader import ShardReader
@@ -244,3 +248,44 @@ def test_a_vision_offset_moves_the_camera_content_by_that_much() -> None:
     assert np.linalg.norm(centroids[1] - centroids[0]) == pytest.approx(
         float(np.linalg.norm(shift)), abs=0.3
     )
+
+
+def test_a_second_tactile_view_is_a_smaller_crop_of_the_same_contact() -> None:
+    _, tac = _blob_pair()
+    config = AugmentConfig(color=False)
+    tac, tac_mm = prescale(tac, 0.05, config)
+    rng = np.random.default_rng(2)
+    draws = [self_view_params(rng, config, (0.5, 0.8)) for _ in range(300)]
+    sides = np.array([float(d["field_mm"]) for d in draws]) / config.field_mm
+    assert 0.5 <= sides.min() < 0.52 and 0.78 < sides.max() <= 0.8
+    reach = np.array([float(d["shift"].abs().max()) for d in draws])
+    assert bool((reach <= (1.0 - sides) * config.field_mm / 2.0 + 1e-6).all())  # inside the field
+    assert len({round(float(d["angle"])) for d in draws}) > 100  # turned anew, any way
+    # side 0.75 of the field, not turned, centred: the blob 4 mm right, 2 mm up, 4/3 as large
+    still = self_view_params(rng, config, (0.75, 0.75))
+    still.update(angle=torch.tensor(0.0), flip=torch.tensor(False), shift=torch.zeros(2))
+    still.update(color=torch.tensor([1.0, 1.0, 1.0, 0.0]))
+    crop = tactile_self_view(tac, tac_mm, still, config)[0].numpy()
+    side = self_view_size(config)
+    assert crop.shape == (side, side) and side == round(config.size * 2 / 3)
+    whole = view(tac, tac_mm, config)[..., 0].astype(np.float32) / 255.0
+    ys, xs = np.nonzero(crop > 0.5)
+    px_per_mm = side / (0.75 * config.field_mm)
+    centre = (side - 1) / 2.0
+    assert xs.mean() - centre == pytest.approx(4.0 * px_per_mm, abs=1.0)
+    assert centre - ys.mean() == pytest.approx(2.0 * px_per_mm, abs=1.0)
+    scale = px_per_mm / (config.size / config.field_mm)  # 8/9: about the first view's
+    assert len(xs) / int((whole > 0.5).sum()) == pytest.approx(scale**2, rel=0.1)
+
+
+def test_pairs_with_a_second_tactile_view_are_the_same_pairs(reader: ShardReader) -> None:
+    plain = ContrastivePairs(reader, seed=3)
+    doubled = ContrastivePairs(reader, seed=3, self_crop=(0.5, 0.8))
+    a, b = plain[2], doubled[2]
+    assert torch.equal(a["vision"], b["vision"]) and torch.equal(a["tactile"], b["tactile"])
+    assert "tactile_2" not in a and b["tactile_2"].shape == (3, 85, 85)  # 2/3 of 128
+    assert not torch.equal(b["tactile_2"], b["tactile"])
+    again = ContrastivePairs(reader, seed=3, self_crop=(0.5, 0.8))[2]["tactile_2"]
+    assert torch.equal(again, b["tactile_2"])  # seeded
+    with pytest.raises(ValueError, match="augment='cpu'"):
+        ContrastivePairs(reader, augment="device", self_crop=(0.5, 0.8))

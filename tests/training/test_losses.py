@@ -67,3 +67,14 @@ def test_learnable_temperature_gets_a_gradient_and_is_clamped() -> None:
     with torch.no_grad():
         parameter.fill_(math.log(1000.0))
     assert loss.scale().item() == pytest.approx(4.0)
+
+
+def test_the_tactile_self_term_adds_its_weighted_symmetric_infonce() -> None:
+    t2 = torch.tensor([[0.8, 0.6], [0.0, 1.0]])
+    s = 1 / 0.07
+    plain = info_nce(V, T, s, True).item()
+    loss = ContrastiveLoss(LossConfig(tactile_self_weight=0.5))
+    expected = plain + 0.5 * info_nce(T, t2, s, True).item()
+    assert loss(V, T, t2).item() == pytest.approx(expected, abs=1e-5)
+    assert loss(V, T).item() == pytest.approx(plain, abs=1e-5)  # no second views, no term
+    assert ContrastiveLoss(LossConfig())(V, T, t2).item() == pytest.approx(plain, abs=1e-5)

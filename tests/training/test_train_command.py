@@ -317,3 +317,33 @@ def test_neighbour_batches_read_each_training_pair_s_tactile_position(collected:
     plain = validate_config(TrainingConfig, {"encoder": {"backbone": "tiny"}})
     unclustered = build_training_data(plain, collected, manifest).data.pairs_train
     assert getattr(unclustered, "positions", None) is None
+
+
+def test_the_tactile_self_term_trains_the_tactile_encoder_on_second_views(collected: Path) -> None:
+    import torch
+    from torch.utils.data import default_collate
+
+    from schemas.config import validate_config
+    from schemas.training import TrainingConfig
+    from training.data import build_training_data, dataset_version
+    from training.distributed import init_distributed
+    from training.trainer import ContrastivePhase
+
+    manifest = dataset_version(collected)
+    encoder = {"backbone": "tiny", "input_size": 32}
+    settings = {"encoder": encoder, "loss": {"tactile_self_weight": 1}}
+    config = validate_config(TrainingConfig, settings)
+    built = build_training_data(config, collected, manifest)
+    batch = default_collate([built.data.pairs_train[k] for k in range(6)])
+    assert batch["tactile"].shape == (6, 3, 32, 32)
+    assert batch["tactile_2"].shape == (6, 3, 21, 21)  # two thirds of the side
+    held = built.data.pairs_val
+    assert held is not None and "tactile_2" not in held[0]  # validation scores the pairs alone
+    phase = ContrastivePhase(config)
+    ctx = init_distributed()
+    with_term = phase.loss(batch, phase.networks, ctx)
+    without = phase.loss({k: batch[k] for k in ("vision", "tactile")}, phase.networks, ctx)
+    assert with_term.item() > without.item() > 0  # the term is there, and is a loss
+    tactile = list(phase.networks["tactile"].parameters())
+    grads = torch.autograd.grad(with_term, tactile)
+    assert all(bool(torch.isfinite(g).all()) and float(g.abs().max()) > 0 for g in grads[:3])

@@ -158,6 +158,20 @@ def test_a_batch_that_breaks_the_contract_fails_clearly(tmp_path: Path) -> None:
         )
 
 
+def test_a_second_tactile_view_of_another_shape_is_refused() -> None:
+    from training.data_contract import check_pair_batch
+
+    batch = {
+        "vision": torch.rand(4, 1, SIZE, SIZE),
+        "tactile": torch.rand(4, 3, SIZE, SIZE),
+        "tactile_2": torch.rand(3, 3, SIZE, SIZE),
+    }
+    with pytest.raises(BatchContractError, match=r"batch\['tactile_2'\] must be \(B, 3, s, s\)"):
+        check_pair_batch(batch, SIZE)
+    batch["tactile_2"] = torch.rand(4, 3, SIZE // 2, SIZE // 2)  # any square side
+    assert check_pair_batch(batch, SIZE)["tactile_2"] is batch["tactile_2"]
+
+
 def test_resuming_with_another_config_is_refused(tmp_path: Path) -> None:
     config = tiny_config(optim={"epochs": 1}, rotation={"enabled": False})
     data = TrainingData(SyntheticPairs(64, SIZE))
