@@ -167,11 +167,19 @@ class Encoder(nn.Module):
             )
         self.backbone.fc = nn.Linear(features, config.embed_dim)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, more: torch.Tensor | None = None) -> torch.Tensor:
+        """Unit embeddings (B, d) of ``x``; with ``more`` (views of another size: a second
+        tactile view) theirs appended, (B + B', d): one forward call, as DDP wants it."""
+        embedded = F.normalize(self.backbone(self._channels(x)), dim=-1)
+        if more is None:
+            return embedded
+        return torch.cat([embedded, F.normalize(self.backbone(self._channels(more)), dim=-1)])
+
+    def _channels(self, x: torch.Tensor) -> torch.Tensor:
         if self.modality == "vision":
             # grayscale replicated to the 3 channels the backbone (and ImageNet) expects
-            x = x.expand(-1, 3, -1, -1)
-        return F.normalize(self.backbone(x), dim=-1)
+            return x.expand(-1, 3, -1, -1)
+        return x
 
 
 def build_encoders(config: EncoderConfig, init_weights: bool = True) -> tuple[Encoder, Encoder]:

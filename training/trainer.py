@@ -221,9 +221,12 @@ class ContrastivePhase:
     def loss(self, batch: Any, wrapped: Mapping[str, nn.Module], ctx: DistContext) -> torch.Tensor:
         pair = check_pair_batch(batch, self.config.encoder.input_size)
         v = wrapped["vision"](pair["vision"].to(ctx.device, non_blocking=True))
-        t = wrapped["tactile"](pair["tactile"].to(ctx.device, non_blocking=True))
-        second = pair.get("tactile_2")  # smaller than the first view: a pass of its own
-        t2 = None if second is None else wrapped["tactile"](second.to(ctx.device))
+        second = pair.get("tactile_2")  # smaller than the first view: appended by the encoder
+        t = wrapped["tactile"](
+            pair["tactile"].to(ctx.device, non_blocking=True),
+            None if second is None else second.to(ctx.device, non_blocking=True),
+        )
+        t, t2 = (t[: len(v)], t[len(v) :]) if second is not None else (t, None)
         # negatives from every rank: the loss is the one of the global batch, as on one GPU
         loss: torch.Tensor = self.extras["loss"](
             gather_with_grad(v, ctx),

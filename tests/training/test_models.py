@@ -27,6 +27,16 @@ def test_tiny_encoders_give_unit_vectors_of_size_d() -> None:
     assert torch.allclose(t.norm(dim=1), torch.ones(4), atol=1e-5)
 
 
+def test_views_of_another_size_are_embedded_in_the_same_call_and_appended() -> None:
+    _, tactile = models.build_encoders(EncoderConfig(backbone="tiny", embed_dim=8, input_size=32))
+    tactile.eval()  # batch norm by its running statistics: each view's embedding is its own
+    first, second = torch.rand(4, 3, 32, 32), torch.rand(4, 3, 21, 21)
+    both = tactile(first, second)
+    assert both.shape == (8, 8)
+    assert torch.allclose(both[:4], tactile(first), atol=1e-6)
+    assert torch.allclose(both[4:], tactile(second), atol=1e-6)
+
+
 def test_default_is_regnet_y_800mf_with_784_features_to_d() -> None:
     encoder = Encoder(EncoderConfig(), "vision", init_weights=False)
     assert isinstance(encoder.backbone, torchvision.models.RegNet)
