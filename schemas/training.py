@@ -160,6 +160,22 @@ class LossConfig(BaseModel):
         "contacts apart by what the gel shows even where the camera does not make it needed; "
         "0: the cross-modal loss alone. Costs a second tactile view a sample (training only)",
     )
+    tactile_self_head: int = Field(
+        0,
+        ge=0,
+        le=2048,
+        description="with tactile_self_weight: 0 puts the within-modality term on the shared "
+        "embedding; n > 0 on a projection head of its own (linear, ReLU, linear to n) from the "
+        "tactile trunk's pooled features, as SimCLR and SLIP do, so the trunk is asked to keep "
+        "what tells two contacts apart while the cross-modal embedding keeps its dimensions; "
+        "the head is trained and resumed, never published",
+    )
+
+    @model_validator(mode="after")
+    def _self_head_needs_the_term(self) -> LossConfig:
+        if self.tactile_self_head and not self.tactile_self_weight:
+            raise ValueError("tactile_self_head needs tactile_self_weight > 0 (the term it serves)")
+        return self
 
 
 class OptimConfig(BaseModel):

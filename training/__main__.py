@@ -91,7 +91,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         size, seed, bins = config.encoder.input_size, config.run.seed, config.rotation.bins
         # held-out data from another seed: a different set of textures, like held-out rounds
         data = TrainingData(
-            pairs_train=SyntheticPairs(args.n_train, size, seed, delay_s=args.delay),
+            pairs_train=SyntheticPairs(
+                args.n_train,
+                size,
+                seed,
+                delay_s=args.delay,
+                second_view=config.loss.tactile_self_weight > 0,
+            ),
             pairs_val=SyntheticPairs(args.n_val, size, seed + 1),
             rotation_train=SyntheticRotations(args.n_train, bins, size, seed, delay_s=args.delay),
             rotation_val=SyntheticRotations(args.n_val, bins, size, seed + 1),

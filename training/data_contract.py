@@ -34,6 +34,7 @@ from schemas.errors import SsvtpError
 class PairSample(TypedDict):
     vision: torch.Tensor  # (1, S, S) float32 in [0, 1]
     tactile: torch.Tensor  # (3, S, S) float32 in [0, 1]
+    tactile_2: NotRequired[torch.Tensor]  # (3, s, s) float32 in [0, 1]: the self term's view
     sample_id: NotRequired[str]
 
 

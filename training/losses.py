@@ -5,7 +5,9 @@ so the targets are the diagonal. ``one_sided`` is the paper's formula, CE(logits
 ``symmetric`` is the authors' code, (CE(logits) + CE(logits^T)) / 2. See
 :class:`schemas.training.LossConfig` for the defaults and why. With ``tactile_self_weight`` a
 within-modality term is added: the same InfoNCE between each tactile view and a second view of
-its image (SimCLR's), at the same scale.
+its image (SimCLR's), at the same scale: on the shared embedding, or with ``tactile_self_head``
+on a projection head of its own from the tactile trunk's pooled features (SimCLR's and SLIP's
+arrangement), which this module owns so that it is trained and resumed but never published.
 """
 
 from __future__ import annotations
@@ -34,10 +36,21 @@ def info_nce(
 class ContrastiveLoss(nn.Module):
     """The configured InfoNCE; ``log_scale`` is a parameter only when learnable."""
 
-    def __init__(self, config: LossConfig) -> None:
+    def __init__(self, config: LossConfig, tactile_features: int | None = None) -> None:
+        """``tactile_features``: the width of the tactile trunk's pooled features, which a
+        ``tactile_self_head`` maps from."""
         super().__init__()
         self.symmetric = config.kind == "symmetric"
         self.tactile_self_weight = config.tactile_self_weight
+        self.self_head: nn.Sequential | None = None
+        if config.tactile_self_head:
+            if tactile_features is None:
+                raise ValueError("a tactile_self_head needs the tactile trunk's feature width")
+            self.self_head = nn.Sequential(
+                nn.Linear(tactile_features, tactile_features),
+                nn.ReLU(inplace=True),
+                nn.Linear(tactile_features, config.tactile_self_head),
+            )
         self.max_log_scale = math.log(config.max_scale)
         log_scale = torch.tensor(math.log(1.0 / config.temperature))
         if config.learnable_temperature:
@@ -50,12 +63,25 @@ class ContrastiveLoss(nn.Module):
         return self.log_scale.clamp(max=self.max_log_scale).exp()
 
     def forward(
-        self, vision: torch.Tensor, tactile: torch.Tensor, tactile_2: torch.Tensor | None = None
+        self,
+        vision: torch.Tensor,
+        tactile: torch.Tensor,
+        tactile_2: torch.Tensor | None = None,
+        features: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """The cross-modal InfoNCE, plus ``tactile_self_weight`` times the symmetric one between
-        the tactile views and their second views where ``tactile_2`` is given."""
+        the tactile views and their second views where these are given: ``tactile_2``, their
+        embeddings, on the shared embedding; ``features``, the trunk's pooled features of the
+        first views and of the second, with a ``self_head``, which projects them first."""
         scale = self.scale()
         loss = info_nce(vision, tactile, scale, self.symmetric)
-        if tactile_2 is not None and self.tactile_self_weight > 0:
-            loss = loss + self.tactile_self_weight * info_nce(tactile, tactile_2, scale, True)
-        return loss
+        if self.tactile_self_weight == 0:
+            return loss
+        if self.self_head is None:
+            if tactile_2 is None:
+                return loss
+            return loss + self.tactile_self_weight * info_nce(tactile, tactile_2, scale, True)
+        if features is None:
+            return loss
+        first, second = (F.normalize(self.self_head(f.float()), dim=-1) for f in features)
+        return loss + self.tactile_self_weight * info_nce(first, second, scale, True)

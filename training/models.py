@@ -166,14 +166,32 @@ class Encoder(nn.Module):
                 self.backbone, config.pretrained, config.backbone, f"{config.backbone} encoder"
             )
         self.backbone.fc = nn.Linear(features, config.embed_dim)
+        self.feature_width = features
 
-    def forward(self, x: torch.Tensor, more: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, more: torch.Tensor | None = None, pooled: bool = False
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """Unit embeddings (B, d) of ``x``; with ``more`` (views of another size: a second
-        tactile view) theirs appended, (B + B', d): one forward call, as DDP wants it."""
-        embedded = F.normalize(self.backbone(self._channels(x)), dim=-1)
-        if more is None:
-            return embedded
-        return torch.cat([embedded, F.normalize(self.backbone(self._channels(more)), dim=-1)])
+        tactile view) theirs appended, (B + B', d): one forward call, as DDP wants it. With
+        ``pooled`` also the trunk's pooled features the final layer maps to d, (B [+ B'], F)."""
+        views = [x] if more is None else [x, more]
+        if not pooled:
+            embedded = [self.backbone(self._channels(view)) for view in views]
+            return F.normalize(torch.cat(embedded), dim=-1)
+        trunk, head = self.trunk_and_head()
+        features = torch.cat([F.adaptive_avg_pool2d(trunk(self._channels(v)), 1) for v in views])
+        features = torch.flatten(features, 1)
+        return F.normalize(head(features), dim=-1), features
+
+    def trunk_and_head(self) -> tuple[nn.Sequential, nn.Linear]:
+        """The backbone's trunk (up to its global pooling) and final layer, sharing weights."""
+        parts = trunk_and_head(self.backbone)
+        if parts is None:
+            raise SsvtpError(
+                f"the {type(self.backbone).__name__} backbone does not end in global pooling "
+                "and a final linear layer, so its pooled features cannot be taken"
+            )
+        return parts
 
     def _channels(self, x: torch.Tensor) -> torch.Tensor:
         if self.modality == "vision":

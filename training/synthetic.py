@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -61,13 +62,14 @@ class Texture:
         return h
 
 
-def pixel_grid(size: int, angle: float = 0.0) -> tuple[FloatArray, FloatArray]:
-    """Texture coordinates of each pixel of an image rotated counter-clockwise by ``angle``.
+def pixel_grid(size: int, angle: float = 0.0, field: float = 1.0) -> tuple[FloatArray, FloatArray]:
+    """Texture coordinates of each pixel of an image rotated counter-clockwise by ``angle``,
+    covering the central ``field`` of the unit square (1: all of it).
 
     The rotated image shows at p what the unrotated one shows at R(-angle) p (y up), which is
     what torchvision's ``rotate(img, degrees(angle))`` does to an image.
     """
-    c = (np.arange(size) + 0.5) / size - 0.5
+    c = field * ((np.arange(size) + 0.5) / size - 0.5)
     x, y_down = np.meshgrid(c, c)
     y = -y_down
     cos, sin = math.cos(angle), math.sin(angle)
@@ -98,7 +100,10 @@ def tactile_image(height: FloatArray) -> FloatArray:
     )
 
 
-class _Procedural(Dataset[PairSample]):
+Sample = TypeVar("Sample", PairSample, RotationSample)
+
+
+class _Procedural(Dataset[Sample]):
     def __init__(self, n: int, size: int = 32, seed: int = 0, delay_s: float = 0.0) -> None:
         if n < 1 or size < 8:
             raise ValueError("need n >= 1 and size >= 8")
@@ -119,15 +124,24 @@ class _Procedural(Dataset[PairSample]):
         return torch.from_numpy(image.astype(np.float32))
 
 
-class SyntheticPairs(_Procedural):
+class SyntheticPairs(_Procedural[PairSample]):
     """Aligned (vision, tactile) pairs; ``rotate`` turns the tactile texture by a random angle
-    per item (then only rotation-invariant features match, as with the paper's augmentation)."""
+    per item (then only rotation-invariant features match, as with the paper's augmentation).
+    ``second_view`` adds ``tactile_2``, as the tactile self term's training pairs carry: the
+    central 0.65 of the field, turned anew, at two thirds of the side."""
 
     def __init__(
-        self, n: int, size: int = 32, seed: int = 0, rotate: bool = False, delay_s: float = 0.0
+        self,
+        n: int,
+        size: int = 32,
+        seed: int = 0,
+        rotate: bool = False,
+        delay_s: float = 0.0,
+        second_view: bool = False,
     ) -> None:
         super().__init__(n, size, seed, delay_s)
         self.rotate = rotate
+        self.second_view = second_view
 
     def __getitem__(self, index: int) -> PairSample:
         rng = self._rng(index)
@@ -135,10 +149,14 @@ class SyntheticPairs(_Procedural):
         angle = float(rng.uniform(0, 2 * math.pi)) if self.rotate else 0.0
         vision = vision_image(texture.height(*pixel_grid(self.size)))
         tactile = tactile_image(texture.height(*pixel_grid(self.size, angle)))
-        return {"vision": self._tensor(vision[None]), "tactile": self._tensor(tactile)}
+        item: PairSample = {"vision": self._tensor(vision[None]), "tactile": self._tensor(tactile)}
+        if self.second_view:
+            grid = pixel_grid(self.size * 2 // 3, float(rng.uniform(0, 2 * math.pi)), 0.65)
+            item["tactile_2"] = self._tensor(tactile_image(texture.height(*grid)))
+        return item
 
 
-class SyntheticRotations(_Procedural):
+class SyntheticRotations(_Procedural[RotationSample]):
     """(vision, tactile rotated by a random angle, that angle's bin) per the contract."""
 
     def __init__(

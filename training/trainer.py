@@ -216,22 +216,30 @@ class ContrastivePhase:
     def __post_init__(self) -> None:
         vision, tactile = build_encoders(self.config.encoder)
         self.networks = {"vision": vision, "tactile": tactile}
-        self.extras = {"loss": ContrastiveLoss(self.config.loss)}
+        self.own_self_head = self.config.loss.tactile_self_head > 0
+        if self.own_self_head:
+            tactile.trunk_and_head()  # refuses, at the start, a backbone without pooled features
+        self.extras = {"loss": ContrastiveLoss(self.config.loss, tactile.feature_width)}
 
     def loss(self, batch: Any, wrapped: Mapping[str, nn.Module], ctx: DistContext) -> torch.Tensor:
         pair = check_pair_batch(batch, self.config.encoder.input_size)
         v = wrapped["vision"](pair["vision"].to(ctx.device, non_blocking=True))
         second = pair.get("tactile_2")  # smaller than the first view: appended by the encoder
-        t = wrapped["tactile"](
+        pooled = second is not None and self.own_self_head
+        out = wrapped["tactile"](
             pair["tactile"].to(ctx.device, non_blocking=True),
             None if second is None else second.to(ctx.device, non_blocking=True),
+            pooled=pooled,
         )
-        t, t2 = (t[: len(v)], t[len(v) :]) if second is not None else (t, None)
+        t, f = out if pooled else (out, None)
+        n = len(v)
         # negatives from every rank: the loss is the one of the global batch, as on one GPU
+        t2 = gather_with_grad(t[n:], ctx) if second is not None and f is None else None
+        features = None
+        if f is not None:  # the self term on its own head, from the pooled features
+            features = (gather_with_grad(f[:n], ctx), gather_with_grad(f[n:], ctx))
         loss: torch.Tensor = self.extras["loss"](
-            gather_with_grad(v, ctx),
-            gather_with_grad(t, ctx),
-            None if t2 is None else gather_with_grad(t2, ctx),
+            gather_with_grad(v, ctx), gather_with_grad(t[:n], ctx), t2, features
         )
         return loss
 

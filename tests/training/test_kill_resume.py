@@ -10,6 +10,8 @@ import sys
 import time
 from pathlib import Path
 
+from safetensors.torch import load_file
+
 from tests.training.conftest import REPO, subprocess_env
 from training.registry import Registry
 
@@ -121,3 +123,49 @@ def test_torchrun_two_cpu_processes_publish_one_version(tmp_path: Path) -> None:
     # 256 pairs / global batch 64 = 4 steps per epoch on each rank, 2 epochs
     state = _state(run)
     assert state is not None and state["global_step"] == 8
+
+
+def test_torchrun_trains_the_tactile_self_term_on_its_own_head(tmp_path: Path) -> None:
+    # the second views go through the one DDP-wrapped forward call with their pooled features,
+    # and the head (the loss's, not published) is trained on every rank alike
+    config = tmp_path / "self.toml"
+    config.write_text("[training.loss]\ntactile_self_weight = 1.0\ntactile_self_head = 16\n")
+    run, registry = tmp_path / "run", tmp_path / "registry"
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--standalone",
+            "--nproc_per_node=2",
+            "-m",
+            "training",
+            "--run-dir",
+            str(run),
+            "--registry",
+            str(registry),
+            "--config",
+            str(config),
+            *COMMON,
+            "--epochs",
+            "1",
+            "--batch",
+            "64",
+            "--n-train",
+            "128",
+            "--no-rotation",
+            "--json",
+        ],
+        cwd=REPO,
+        env=subprocess_env(),
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    manifest = Registry(registry).manifest("latest")
+    assert set(manifest.networks) == {"vision", "tactile"}  # the head is not published
+    assert manifest.training_config["loss"]["tactile_self_head"] == 16
+    (state,) = (run / "contrastive").glob("state-*.safetensors")  # the head is trained, resumable
+    heads = [k for k in load_file(str(state)) if k.startswith("model.loss.self_head.")]
+    assert len(heads) == 4

@@ -78,3 +78,28 @@ def test_the_tactile_self_term_adds_its_weighted_symmetric_infonce() -> None:
     assert loss(V, T, t2).item() == pytest.approx(expected, abs=1e-5)
     assert loss(V, T).item() == pytest.approx(plain, abs=1e-5)  # no second views, no term
     assert ContrastiveLoss(LossConfig())(V, T, t2).item() == pytest.approx(plain, abs=1e-5)
+
+
+def test_the_self_term_on_its_own_head_projects_the_pooled_features_first() -> None:
+    torch.manual_seed(0)
+    f1, f2 = torch.randn(4, 6), torch.randn(4, 6)
+    loss = ContrastiveLoss(LossConfig(tactile_self_weight=2.0, tactile_self_head=5), 6)
+    assert loss.self_head is not None
+    s = 1 / 0.07
+    head = loss.self_head
+    projected = [torch.nn.functional.normalize(head(f), dim=-1) for f in (f1, f2)]
+    expected = info_nce(V, T, s, True) + 2.0 * info_nce(projected[0], projected[1], s, True)
+    value = loss(V, T, features=(f1, f2))
+    assert value.item() == pytest.approx(expected.item(), abs=1e-5)
+    # the term reads the features, not second embeddings, and is absent without them
+    assert loss(V, T, T).item() == pytest.approx(info_nce(V, T, s, True).item(), abs=1e-5)
+    value.backward()
+    assert all(p.grad is not None and float(p.grad.abs().max()) > 0 for p in head.parameters())
+
+
+def test_a_self_head_needs_its_term_and_the_trunk_s_width() -> None:
+    with pytest.raises(ValueError, match="tactile_self_weight"):
+        LossConfig(tactile_self_head=16)
+    with pytest.raises(ValueError, match="feature width"):
+        ContrastiveLoss(LossConfig(tactile_self_weight=1.0, tactile_self_head=16))
+    assert ContrastiveLoss(LossConfig(tactile_self_weight=1.0), 6).self_head is None

@@ -11,7 +11,7 @@ import torchvision
 from safetensors.torch import save_file
 
 from schemas.errors import SsvtpError
-from schemas.training import EncoderConfig
+from schemas.training import BackboneName, EncoderConfig
 from training import models
 from training.models import Encoder, build_backbone
 from training.pretrained import WeightsError
@@ -35,6 +35,27 @@ def test_views_of_another_size_are_embedded_in_the_same_call_and_appended() -> N
     assert both.shape == (8, 8)
     assert torch.allclose(both[:4], tactile(first), atol=1e-6)
     assert torch.allclose(both[4:], tactile(second), atol=1e-6)
+
+
+@pytest.mark.parametrize("backbone", ["tiny", "resnet10_narrow"])
+def test_pooled_features_come_with_the_same_embeddings(backbone: BackboneName) -> None:
+    _, tactile = models.build_encoders(EncoderConfig(backbone=backbone, embed_dim=8, input_size=32))
+    tactile.eval()
+    first, second = torch.rand(4, 3, 32, 32), torch.rand(4, 3, 21, 21)
+    embedded, features = tactile(first, second, pooled=True)
+    assert features.shape == (8, tactile.feature_width)
+    assert torch.allclose(embedded, tactile(first, second), atol=1e-5)
+    # the embedding is the final layer of exactly these features
+    fc = tactile.backbone.fc
+    assert isinstance(fc, torch.nn.Linear)
+    assert torch.allclose(embedded, torch.nn.functional.normalize(fc(features), dim=-1), atol=1e-5)
+
+
+def test_pooled_features_of_a_backbone_without_them_are_refused() -> None:
+    _, tactile = models.build_encoders(EncoderConfig(backbone="tiny", embed_dim=8, input_size=32))
+    tactile.backbone = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.LazyLinear(8))
+    with pytest.raises(SsvtpError, match="pooled features"):
+        tactile(torch.rand(2, 3, 32, 32), pooled=True)
 
 
 def test_default_is_regnet_y_800mf_with_784_features_to_d() -> None:

@@ -347,3 +347,43 @@ def test_the_tactile_self_term_trains_the_tactile_encoder_on_second_views(collec
     tactile = list(phase.networks["tactile"].parameters())
     grads = torch.autograd.grad(with_term, tactile)
     assert all(bool(torch.isfinite(g).all()) and float(g.abs().max()) > 0 for g in grads[:3])
+
+
+def test_the_self_term_on_its_own_head_trains_head_and_trunk_not_the_published_layer(
+    collected: Path,
+) -> None:
+    import torch
+    from torch.utils.data import default_collate
+
+    from schemas.config import validate_config
+    from schemas.training import TrainingConfig
+    from training.data import build_training_data, dataset_version
+    from training.distributed import init_distributed
+    from training.models import Encoder
+    from training.trainer import ContrastivePhase
+
+    manifest = dataset_version(collected)
+    loss = {"tactile_self_weight": 1, "tactile_self_head": 16}
+    settings = {"encoder": {"backbone": "tiny", "input_size": 32}, "loss": loss}
+    config = validate_config(TrainingConfig, settings)
+    built = build_training_data(config, collected, manifest)
+    batch = default_collate([built.data.pairs_train[k] for k in range(6)])
+    phase = ContrastivePhase(config)
+    head = phase.extras["loss"].self_head
+    assert isinstance(head, torch.nn.Sequential) and "self_head" not in str(phase.networks)
+    ctx = init_distributed()
+    with_term = phase.loss(batch, phase.networks, ctx)
+    without = phase.loss({k: batch[k] for k in ("vision", "tactile")}, phase.networks, ctx)
+    assert with_term.item() > without.item() > 0
+    tactile = phase.networks["tactile"]
+    # the term's gradient reaches the head and the trunk, never the published final layer
+    trunk = [p for n, p in tactile.named_parameters() if not n.startswith("backbone.fc.")]
+    assert isinstance(tactile, Encoder) and isinstance(tactile.backbone.fc, torch.nn.Linear)
+    fc = list(tactile.backbone.fc.parameters())
+    grads = torch.autograd.grad(with_term, [*head.parameters(), *trunk, *fc])
+    plain = torch.autograd.grad(without, [*trunk, *fc])
+    n_head, n_trunk = len(list(head.parameters())), len(trunk)
+    assert all(float(g.abs().max()) > 0 for g in grads[:n_head])
+    assert not torch.allclose(grads[n_head], plain[0])  # the first convolution's
+    for g, g_plain in zip(grads[n_head + n_trunk :], plain[n_trunk:], strict=True):
+        assert torch.allclose(g, g_plain, atol=1e-6)

@@ -1,0 +1,166 @@
+"""How far the tactile embedding moves on the anomaly targets: the knot probe of BENCHMARKS.md.
+
+For each scene (default: the 3 mm knot, the 1 mm knot and the nut under foam, on the first
+evaluation seed), the sensor presses at 20 N every 2 mm along the anomaly trial's own path
+(``tasks.sim_setups``, trial 0: the path the detector slides). Each press is embedded by the
+checkpoint's tactile encoder exactly as the task runner does (``tasks.perception``, against the
+round's no-contact frame) and compared, by cosine similarity, with the presses 18-40 mm of path
+before the first press whose footprint covers the target (ground truth): the median of those
+similarities is what the press scores. A detector with m1 = 0.3 stops where that falls below
+0.3, so the number to read is the lowest score **on** the target beside the lowest **off** it
+(10 mm or more from any covering press).
+
+The weights come from a published checkpoint (``--registry DIR [--version V]``) or from a
+training state file (``--state FILE --config TOML``: ``RUN/staged/.../state-*.safetensors`` or
+any copy of it), so a run can be probed while it trains. Printed: one line a scene.
+
+Usage: .venv/bin/python ops/bench/anomaly_probe.py --registry DATA/checkpoints
+       .venv/bin/python ops/bench/anomaly_probe.py --state STATE --config ops/quality/cpu.toml
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load_file
+
+from hardware.base import GroundTruth
+from hardware.sim.tactile import TACTILE_MM_PER_PX
+from hardware.sim.world import SimWorld
+from schemas.config import Settings, load_config
+from schemas.geometry import Pose
+from tasks.perception import Perception
+from tasks.scene import EVAL_SEED_BASE, make_scene_rig
+from tasks.sim_setups import sim_setup, sim_world
+from tasks.sliding import TaskSetup, rig_session
+from training.models import build_encoders
+from training.registry import DraftFields, Registry
+from training.trainer import model_spec
+
+SCENES = ("knot_3mm", "knot_1mm", "lump")
+STEP_M = 0.002
+REFERENCE_M = (0.018, 0.040)  # of path before the first press on the target
+FAR_M = 0.010
+FORCE_N = 20.0
+
+
+def perception_from_state(state: Path, config_path: Path, root: Path) -> Perception:
+    """A checkpoint of the config's model spec with the state's tactile and vision weights."""
+    config = load_config(Settings, config_path).training
+    vision, tactile = build_encoders(config.encoder, init_weights=False)
+    tensors = load_file(str(state))
+    for name, net in (("vision", vision), ("tactile", tactile)):
+        prefix = f"model.{name}."
+        own = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
+        net.load_state_dict(own)
+    fields = DraftFields(
+        run_id=f"probe-{state.stem}",
+        model=model_spec(config, with_rotation=False).model_dump(),
+        dataset={"version": "probe", "shards": [{"path": "r000.mcap", "sha256": "0" * 64}]},
+        training_config=config.model_dump(mode="json"),
+        metrics={},
+        code_version="probe",
+    )
+    networks = {"vision": vision.state_dict(), "tactile": tactile.state_dict()}
+    Registry(root / "registry").publish(networks, fields)
+    return Perception.from_registry(root / "registry", "latest", root / "cache")
+
+
+def path_points(setup: TaskSetup) -> list[tuple[float, float, float]]:
+    """(x, y, arc length) every STEP_M along the trial's path."""
+    points = [setup.start, *setup.path]
+    out: list[tuple[float, float, float]] = []
+    done = 0.0
+    for (ax, ay), (bx, by) in itertools.pairwise(points):
+        length = math.dist((ax, ay), (bx, by))
+        s = math.ceil(done / STEP_M) * STEP_M - done
+        while s <= length:
+            t = s / length
+            out.append((ax + t * (bx - ax), ay + t * (by - ay), done + s))
+            s += STEP_M
+        done += length
+    return out
+
+
+def probe_scene(perception: Perception, preset: str, seed: int) -> dict[str, float | str]:
+    rig = make_scene_rig(preset, seed)
+    with rig_session(rig):
+        setup = sim_setup("anomaly", rig, 0)
+        world: SimWorld = sim_world(rig)
+        truth = rig.capabilities.ground_truth
+        assert isinstance(truth, GroundTruth)
+        background = world.round.tactile_background
+        embeddings, on_target, arcs = [], [], []
+        for x, y, arc in path_points(setup):
+            z = world.pad_height_for_force(x, y, setup.yaw, FORCE_N)
+            pose = Pose(x=x, y=y, z=z, yaw=setup.yaw)
+            frame, _ = world.render_tactile(pose)
+            embeddings.append(perception.embed_tactile(frame, TACTILE_MM_PER_PX, background))
+            rows, cols = frame.shape[:2]
+            footprint = cols * TACTILE_MM_PER_PX / 1000.0, rows * TACTILE_MM_PER_PX / 1000.0
+            hits = truth.features_under(pose, *footprint)
+            on_target.append(any(t.matches(h) for h in hits for t in setup.targets))
+            arcs.append(arc)
+    e, on, s = np.stack(embeddings), np.asarray(on_target), np.asarray(arcs)
+    if not on.any():
+        raise SystemExit(f"{preset}: no press of the path covers the target")
+    first = s[on][0]
+    reference = (s >= first - REFERENCE_M[1]) & (s <= first - REFERENCE_M[0])
+    if reference.sum() < 3:
+        raise SystemExit(f"{preset}: fewer than 3 reference presses before the target")
+    score = np.median(e @ e[reference].T, axis=1)
+    far = np.min(np.abs(s[:, None] - s[on][None, :]), axis=1) >= FAR_M
+    return {
+        "scene": preset,
+        "seed": seed,
+        "presses": len(s),
+        "on_target_min": round(float(score[on].min()), 3),
+        "off_target_median": round(float(np.median(score[far])), 3),
+        "off_target_min": round(float(score[far].min()), 3),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--registry", type=Path)
+    parser.add_argument("--version", default="latest")
+    parser.add_argument("--state", type=Path)
+    parser.add_argument("--config", type=Path, help="the training config (with --state)")
+    parser.add_argument("--scenes", nargs="+", default=list(SCENES))
+    parser.add_argument("--seed", type=int, default=EVAL_SEED_BASE)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.state is not None:
+            if args.config is None:
+                parser.error("--state needs --config (the run's model)")
+            perception = perception_from_state(args.state, args.config, Path(tmp))
+        elif args.registry is not None:
+            perception = Perception.from_registry(args.registry, args.version, Path(tmp))
+        else:
+            parser.error("give --registry DIR or --state FILE --config TOML")
+        for preset in args.scenes:
+            row = probe_scene(perception, preset, args.seed)
+            if args.json:
+                print(json.dumps(row), flush=True)
+            else:
+                print(
+                    f"{preset} seed {args.seed}: {row['presses']} presses; on the target lowest "
+                    f"{row['on_target_min']}; off it median {row['off_target_median']}, lowest "
+                    f"{row['off_target_min']}",
+                    flush=True,
+                )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
