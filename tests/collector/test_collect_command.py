@@ -111,7 +111,9 @@ def test_prints_url_and_token_once_and_stops_cleanly_on_sigterm(
     assert (data / "operator_token").read_text().strip() == token
     assert (data / "operator_token").stat().st_mode & 0o777 == 0o600
     first.wait_status("state", "collecting")
-    time.sleep(0.5)
+    deadline = time.monotonic() + 60  # a loaded machine may take seconds to store the first pair
+    while first.status()["acknowledged"] == 0 and time.monotonic() < deadline:
+        time.sleep(0.1)
     assert first.stop() == 0
     shard_dir = data / SHARD_DIR
     assert not list(shard_dir.glob(f"*{INPROGRESS_SUFFIX}"))  # the shard was finished
