@@ -11,8 +11,10 @@ similarities is what the press scores. A detector with m1 = 0.3 stops where that
 (10 mm or more from any covering press).
 
 The weights come from a published checkpoint (``--registry DIR [--version V]``) or from a
-training state file (``--state FILE --config TOML``: ``RUN/staged/.../state-*.safetensors`` or
-any copy of it), so a run can be probed while it trains. Printed: one line a scene.
+training state file (``--state FILE --config TOML``: ``RUN/contrastive/state-*.safetensors`` of
+a run directory under ``DATA/training/runs/``, or any copy of it), so a run can be probed while
+it trains. ``--pooled`` compares the tactile trunk's pooled features instead of the embedding.
+Printed: one line a scene.
 
 Usage: .venv/bin/python ops/bench/anomaly_probe.py --registry DATA/checkpoints
        .venv/bin/python ops/bench/anomaly_probe.py --state STATE --config ops/quality/cpu.toml
@@ -29,6 +31,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import torch
 from safetensors.torch import load_file
 
@@ -45,6 +48,8 @@ from training.models import build_encoders
 from training.registry import DraftFields, Registry
 from training.trainer import model_spec
 
+U8 = npt.NDArray[np.uint8]
+F32 = npt.NDArray[np.float32]
 SCENES = ("knot_3mm", "knot_1mm", "lump")
 STEP_M = 0.002
 REFERENCE_M = (0.018, 0.040)  # of path before the first press on the target
@@ -90,7 +95,20 @@ def path_points(setup: TaskSetup) -> list[tuple[float, float, float]]:
     return out
 
 
-def probe_scene(perception: Perception, preset: str, seed: int) -> dict[str, float | str]:
+def pooled_features(perception: Perception, frame: U8, background: F32) -> F32:
+    """The tactile trunk's pooled features of one frame (what the final layer maps to d),
+    unit length: whether the trunk keeps what the embedding may drop."""
+    view = perception.tactile_view(frame, TACTILE_MM_PER_PX, background=background)
+    net = perception.checkpoint.tactile
+    with torch.inference_mode():
+        _, features = net(perception._tactile_tensor([view]), pooled=True)
+    out: F32 = torch.nn.functional.normalize(features, dim=-1)[0].numpy()
+    return out
+
+
+def probe_scene(
+    perception: Perception, preset: str, seed: int, pooled: bool = False
+) -> dict[str, float | str]:
     rig = make_scene_rig(preset, seed)
     with rig_session(rig):
         setup = sim_setup("anomaly", rig, 0)
@@ -103,7 +121,10 @@ def probe_scene(perception: Perception, preset: str, seed: int) -> dict[str, flo
             z = world.pad_height_for_force(x, y, setup.yaw, FORCE_N)
             pose = Pose(x=x, y=y, z=z, yaw=setup.yaw)
             frame, _ = world.render_tactile(pose)
-            embeddings.append(perception.embed_tactile(frame, TACTILE_MM_PER_PX, background))
+            if pooled:
+                embeddings.append(pooled_features(perception, frame, background))
+            else:
+                embeddings.append(perception.embed_tactile(frame, TACTILE_MM_PER_PX, background))
             rows, cols = frame.shape[:2]
             footprint = cols * TACTILE_MM_PER_PX / 1000.0, rows * TACTILE_MM_PER_PX / 1000.0
             hits = truth.features_under(pose, *footprint)
@@ -136,6 +157,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", type=Path, help="the training config (with --state)")
     parser.add_argument("--scenes", nargs="+", default=list(SCENES))
     parser.add_argument("--seed", type=int, default=EVAL_SEED_BASE)
+    parser.add_argument(
+        "--pooled", action="store_true", help="the trunk's pooled features, not the embedding"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -149,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             parser.error("give --registry DIR or --state FILE --config TOML")
         for preset in args.scenes:
-            row = probe_scene(perception, preset, args.seed)
+            row = probe_scene(perception, preset, args.seed, args.pooled)
             if args.json:
                 print(json.dumps(row), flush=True)
             else:
