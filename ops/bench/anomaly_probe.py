@@ -2,13 +2,14 @@
 
 For each scene (default: the 3 mm knot, the 1 mm knot and the nut under foam, on the first
 evaluation seed), the sensor presses at 20 N every 2 mm along the anomaly trial's own path
-(``tasks.sim_setups``, trial 0: the path the detector slides). Each press is embedded by the
-checkpoint's tactile encoder exactly as the task runner does (``tasks.perception``, against the
-round's no-contact frame) and compared, by cosine similarity, with the presses 18-40 mm of path
-before the first press whose footprint covers the target (ground truth): the median of those
-similarities is what the press scores. A detector with m1 = 0.3 stops where that falls below
-0.3, so the number to read is the lowest score **on** the target beside the lowest **off** it
-(10 mm or more from any covering press).
+(``tasks.sim_setups``, trial 0 unless ``--trial``: the path the detector slides). Each press is
+embedded by the checkpoint's tactile encoder exactly as the task runner does
+(``tasks.perception``, against the round's no-contact frame) and compared, by cosine similarity,
+with the presses 18-40 mm of path before the first press whose footprint covers the target
+(ground truth): the median of those similarities is what the press scores. A detector with
+m1 = 0.3 stops where that stays below 0.3 (``tasks.primitives.AnomalyDetector`` also wants it
+confirmed), so the number to read is the lowest score **on** the target beside the lowest
+**off** it (10 mm or more from any covering press).
 
 The weights come from a published checkpoint (``--registry DIR [--version V]``) or from a
 training state file (``--state FILE --config TOML``: ``RUN/contrastive/state-*.safetensors`` of
@@ -107,11 +108,11 @@ def pooled_features(perception: Perception, frame: U8, background: F32) -> F32:
 
 
 def probe_scene(
-    perception: Perception, preset: str, seed: int, pooled: bool = False
+    perception: Perception, preset: str, seed: int, pooled: bool = False, trial: int = 0
 ) -> dict[str, float | str]:
     rig = make_scene_rig(preset, seed)
     with rig_session(rig):
-        setup = sim_setup("anomaly", rig, 0)
+        setup = sim_setup("anomaly", rig, trial)
         world: SimWorld = sim_world(rig)
         truth = rig.capabilities.ground_truth
         assert isinstance(truth, GroundTruth)
@@ -136,12 +137,16 @@ def probe_scene(
     first = s[on][0]
     reference = (s >= first - REFERENCE_M[1]) & (s <= first - REFERENCE_M[0])
     if reference.sum() < 3:
-        raise SystemExit(f"{preset}: fewer than 3 reference presses before the target")
+        raise SystemExit(
+            f"{preset} seed {seed} trial {trial}: fewer than 3 presses 18-40 mm before the "
+            "target; try another --trial (its path starts elsewhere)"
+        )
     score = np.median(e @ e[reference].T, axis=1)
     far = np.min(np.abs(s[:, None] - s[on][None, :]), axis=1) >= FAR_M
     return {
         "scene": preset,
         "seed": seed,
+        "trial": trial,
         "presses": len(s),
         "on_target_min": round(float(score[on].min()), 3),
         "off_target_median": round(float(np.median(score[far])), 3),
@@ -157,6 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", type=Path, help="the training config (with --state)")
     parser.add_argument("--scenes", nargs="+", default=list(SCENES))
     parser.add_argument("--seed", type=int, default=EVAL_SEED_BASE)
+    parser.add_argument("--trial", type=int, default=0, help="the anomaly trial whose path")
     parser.add_argument(
         "--pooled", action="store_true", help="the trunk's pooled features, not the embedding"
     )
@@ -173,14 +179,14 @@ def main(argv: list[str] | None = None) -> int:
         else:
             parser.error("give --registry DIR or --state FILE --config TOML")
         for preset in args.scenes:
-            row = probe_scene(perception, preset, args.seed, args.pooled)
+            row = probe_scene(perception, preset, args.seed, args.pooled, args.trial)
             if args.json:
                 print(json.dumps(row), flush=True)
             else:
                 print(
-                    f"{preset} seed {args.seed}: {row['presses']} presses; on the target lowest "
-                    f"{row['on_target_min']}; off it median {row['off_target_median']}, lowest "
-                    f"{row['off_target_min']}",
+                    f"{preset} seed {args.seed} trial {args.trial}: {row['presses']} presses; "
+                    f"on the target lowest {row['on_target_min']}; off it median "
+                    f"{row['off_target_median']}, lowest {row['off_target_min']}",
                     flush=True,
                 )
     return 0
