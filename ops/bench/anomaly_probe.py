@@ -34,20 +34,19 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 import torch
+from random_checkpoint import published_perception
 from safetensors.torch import load_file
 
-from hardware.base import GroundTruth
+from hardware.base import GroundTruth, TactileFrame
 from hardware.sim.tactile import TACTILE_MM_PER_PX
 from hardware.sim.world import SimWorld
 from schemas.config import Settings, load_config
 from schemas.geometry import Pose
 from tasks.perception import Perception
 from tasks.scene import EVAL_SEED_BASE, make_scene_rig
+from tasks.scoring import touches
 from tasks.sim_setups import sim_setup, sim_world
-from tasks.sliding import TaskSetup, rig_session
-from training.models import build_encoders
-from training.registry import DraftFields, Registry
-from training.trainer import model_spec
+from tasks.sliding import TaskSetup, footprint_m, rig_session
 
 U8 = npt.NDArray[np.uint8]
 F32 = npt.NDArray[np.float32]
@@ -59,25 +58,16 @@ FORCE_N = 20.0
 
 
 def perception_from_state(state: Path, config_path: Path, root: Path) -> Perception:
-    """A checkpoint of the config's model spec with the state's tactile and vision weights."""
+    """A checkpoint of the config's model spec with the state's tactile and vision weights
+    (loading it refuses weights of another model)."""
     config = load_config(Settings, config_path).training
-    vision, tactile = build_encoders(config.encoder, init_weights=False)
     tensors = load_file(str(state))
-    for name, net in (("vision", vision), ("tactile", tactile)):
-        prefix = f"model.{name}."
-        own = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
-        net.load_state_dict(own)
-    fields = DraftFields(
-        run_id=f"probe-{state.stem}",
-        model=model_spec(config, with_rotation=False).model_dump(),
-        dataset={"version": "probe", "shards": [{"path": "r000.mcap", "sha256": "0" * 64}]},
-        training_config=config.model_dump(mode="json"),
-        metrics={},
-        code_version="probe",
-    )
-    networks = {"vision": vision.state_dict(), "tactile": tactile.state_dict()}
-    Registry(root / "registry").publish(networks, fields)
-    return Perception.from_registry(root / "registry", "latest", root / "cache")
+    networks: dict[str, dict[str, torch.Tensor]] = {"vision": {}, "tactile": {}}
+    for key, value in tensors.items():
+        _, name, rest = key.split(".", 2) if key.startswith("model.") else ("", "", "")
+        if name in networks:
+            networks[name][rest] = value
+    return published_perception(root, f"probe-{state.stem}", config, networks)
 
 
 def path_points(setup: TaskSetup) -> list[tuple[float, float, float]]:
@@ -126,10 +116,8 @@ def probe_scene(
                 embeddings.append(pooled_features(perception, frame, background))
             else:
                 embeddings.append(perception.embed_tactile(frame, TACTILE_MM_PER_PX, background))
-            rows, cols = frame.shape[:2]
-            footprint = cols * TACTILE_MM_PER_PX / 1000.0, rows * TACTILE_MM_PER_PX / 1000.0
-            hits = truth.features_under(pose, *footprint)
-            on_target.append(any(t.matches(h) for h in hits for t in setup.targets))
+            footprint = footprint_m(TactileFrame(frame, 0, TACTILE_MM_PER_PX))
+            on_target.append(touches(truth, pose, footprint, setup.targets))
             arcs.append(arc)
     e, on, s = np.stack(embeddings), np.asarray(on_target), np.asarray(arcs)
     if not on.any():

@@ -1,8 +1,10 @@
-"""Random-weight checkpoints for the task benchmarks: weights do not change speed, and loading
-through a registry measures the path task runners take (fetch, verify, build, load)."""
+"""Checkpoints for the benchmarks and probes, published into a local registry and loaded the way
+task runners load one (fetch, verify, build, load): random weights for the task benchmarks
+(weights do not change speed), or a training run's weights for the probes."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import torch
@@ -15,6 +17,27 @@ from training.rotation import build_rotation_net
 from training.trainer import model_spec
 
 
+def published_perception(
+    root: Path,
+    name: str,
+    config: TrainingConfig,
+    networks: Mapping[str, Mapping[str, torch.Tensor]],
+) -> Perception:
+    """``networks`` (state dicts by network name) of ``config``'s model, published under
+    ``root/registry-NAME`` and loaded back."""
+    fields = DraftFields(
+        run_id=name,
+        model=model_spec(config, with_rotation="rotation" in networks).model_dump(),
+        dataset={"version": "bench", "shards": [{"path": "r001.mcap", "sha256": "0" * 64}]},
+        training_config=config.model_dump(mode="json"),
+        metrics={},
+        code_version="bench",
+    )
+    registry = root / f"registry-{name}"
+    Registry(registry).publish(networks, fields)
+    return Perception.from_registry(registry, "latest", root / f"cache-{name}")
+
+
 def random_perception(root: Path, backbone: str, size: int, with_rotation: bool) -> Perception:
     """Networks of ``backbone`` at ``size`` (and the rotation net), published and loaded."""
     config = TrainingConfig.model_validate(
@@ -25,14 +48,4 @@ def random_perception(root: Path, backbone: str, size: int, with_rotation: bool)
     networks = {"vision": vision.state_dict(), "tactile": tactile.state_dict()}
     if with_rotation:
         networks["rotation"] = build_rotation_net(config.rotation).state_dict()
-    fields = DraftFields(
-        run_id=f"bench-{backbone}-{size}",
-        model=model_spec(config, with_rotation=with_rotation).model_dump(),
-        dataset={"version": "bench", "shards": [{"path": "r001.mcap", "sha256": "0" * 64}]},
-        training_config=config.model_dump(mode="json"),
-        metrics={},
-        code_version="bench",
-    )
-    registry = root / f"registry-{backbone}-{size}"
-    Registry(registry).publish(networks, fields)
-    return Perception.from_registry(registry, "latest", root / f"cache-{backbone}-{size}")
+    return published_perception(root, f"bench-{backbone}-{size}", config, networks)
