@@ -83,9 +83,9 @@ def test_sigkill_mid_epoch_then_resume_finishes(tmp_path: Path) -> None:
     assert Registry(registry).versions() == ["v0001"]
 
 
-def test_torchrun_two_cpu_processes_publish_one_version(tmp_path: Path) -> None:
-    run, registry = tmp_path / "run", tmp_path / "registry"
-    result = subprocess.run(
+def _torchrun_training(run: Path, registry: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    """``python -m training`` on synthetic data under torchrun, two CPU processes."""
+    return subprocess.run(
         [
             sys.executable,
             "-m",
@@ -99,19 +99,20 @@ def test_torchrun_two_cpu_processes_publish_one_version(tmp_path: Path) -> None:
             "--registry",
             str(registry),
             *COMMON,
-            "--epochs",
-            "2",
-            "--batch",
-            "64",
-            "--n-train",
-            "256",
-            "--json",
+            *args,
         ],
         cwd=REPO,
         env=subprocess_env(),
         capture_output=True,
         text=True,
         timeout=240,
+    )
+
+
+def test_torchrun_two_cpu_processes_publish_one_version(tmp_path: Path) -> None:
+    run, registry = tmp_path / "run", tmp_path / "registry"
+    result = _torchrun_training(
+        run, registry, "--epochs", "2", "--batch", "64", "--n-train", "256", "--json"
     )
     assert result.returncode == 0, result.stderr[-3000:]
     assert Registry(registry).versions() == ["v0001"]
@@ -131,37 +132,8 @@ def test_torchrun_trains_the_tactile_self_term_on_its_own_head(tmp_path: Path) -
     config = tmp_path / "self.toml"
     config.write_text("[training.loss]\ntactile_self_weight = 1.0\ntactile_self_head = 16\n")
     run, registry = tmp_path / "run", tmp_path / "registry"
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "torch.distributed.run",
-            "--standalone",
-            "--nproc_per_node=2",
-            "-m",
-            "training",
-            "--run-dir",
-            str(run),
-            "--registry",
-            str(registry),
-            "--config",
-            str(config),
-            *COMMON,
-            "--epochs",
-            "1",
-            "--batch",
-            "64",
-            "--n-train",
-            "128",
-            "--no-rotation",
-            "--json",
-        ],
-        cwd=REPO,
-        env=subprocess_env(),
-        capture_output=True,
-        text=True,
-        timeout=240,
-    )
+    args = ["--config", str(config), "--epochs", "1", "--batch", "64", "--n-train", "128"]
+    result = _torchrun_training(run, registry, *args, "--no-rotation", "--json")
     assert result.returncode == 0, result.stderr[-3000:]
     manifest = Registry(registry).manifest("latest")
     assert set(manifest.networks) == {"vision", "tactile"}  # the head is not published
