@@ -22,6 +22,7 @@ import numpy as np
 from mcap.reader import make_reader
 
 from collector.progress import load_index
+from collector.shards import unfinished_shards
 from schemas.shard_scan import scan_shard
 from schemas.shards import INPROGRESS_SUFFIX, SHARD_DIR, TOPIC_SAMPLE
 
@@ -77,7 +78,8 @@ class CollectorProcess:
 class SoakReport:
     kills: int = 0
     kills_mid_collection: int = 0
-    repairs: int = 0
+    repairs: int = 0  # unfinished shards the runs' start-ups said they repaired
+    left_unfinished: int = 0  # ``.inprogress`` shards on disk right after each kill
     acknowledged_reported: set[str] = field(default_factory=set)
     stored: list[str] = field(default_factory=list)
     shards: int = 0
@@ -109,8 +111,9 @@ class SoakReport:
 
     def summary(self) -> str:
         return (
-            f"{self.kills} kills ({self.kills_mid_collection} mid-collection, {self.repairs} "
-            f"shard repairs) in {self.seconds:.0f} s; {len(self.acknowledged_reported)} samples "
+            f"{self.kills} kills ({self.kills_mid_collection} mid-collection, "
+            f"{self.left_unfinished} left a shard unfinished, {self.repairs} shard repairs) "
+            f"in {self.seconds:.0f} s; {len(self.acknowledged_reported)} samples "
             f"reported acknowledged, {len(self.stored)} stored in {self.shards} shards; "
             f"lost {len(self.lost)}, duplicated {self.duplicates}, unfinished shards left "
             f"{self.unfinished_left}, unreadable {len(self.unreadable)}; final exit "
@@ -141,14 +144,20 @@ def run_kill_soak(
         acked = run.acknowledged()
         report.kills_mid_collection += bool(acked)
         report.acknowledged_reported.update(acked)
-        report.repairs += sum("repaired unfinished shard" in line for line in run.lines)
+        report.repairs += _repairs_logged(run)
+        report.left_unfinished += len(unfinished_shards(data_dir / SHARD_DIR))
     final = CollectorProcess(config)
     report.final_exit = final.wait(final_timeout_s)
+    report.repairs += _repairs_logged(final)
     report.final_output_tail = final.lines[-20:]
     report.acknowledged_reported.update(final.acknowledged())
     _check_shards(data_dir / SHARD_DIR, report)
     report.seconds = time.monotonic() - started
     return report
+
+
+def _repairs_logged(run: CollectorProcess) -> int:
+    return sum("repaired unfinished shard" in line for line in run.lines)
 
 
 def check_shard(path: Path) -> tuple[list[str], str | None]:

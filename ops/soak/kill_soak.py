@@ -75,6 +75,7 @@ def main() -> int:
                 {
                     "kills": report.kills,
                     "kills_mid_collection": report.kills_mid_collection,
+                    "left_unfinished": report.left_unfinished,
                     "repairs": report.repairs,
                     "acknowledged_reported": len(report.acknowledged_reported),
                     "stored": len(report.stored),
