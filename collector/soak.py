@@ -24,7 +24,7 @@ from mcap.reader import make_reader
 from collector.progress import load_index
 from collector.shards import unfinished_shards
 from schemas.shard_scan import scan_shard
-from schemas.shards import INPROGRESS_SUFFIX, SHARD_DIR, TOPIC_SAMPLE
+from schemas.shards import SHARD_DIR, TOPIC_SAMPLE
 
 SAMPLE_LINE = re.compile(r"^\[sample\] sample (\d{4}-\d{4}) stored")
 
@@ -177,7 +177,7 @@ def check_shard(path: Path) -> tuple[list[str], str | None]:
 
 
 def _check_shards(shard_dir: Path, report: SoakReport) -> None:
-    report.unfinished_left = len(list(shard_dir.glob(f"*{INPROGRESS_SUFFIX}")))
+    report.unfinished_left = len(unfinished_shards(shard_dir))
     for path in sorted(shard_dir.glob("*.mcap")):
         report.shards += 1
         ids, problem = check_shard(path)

@@ -371,6 +371,12 @@ def _state_tensors(
     return tensors, {"optimizer": optim_rest, "scaler": scaler_rest}
 
 
+def network_state(tensors: Mapping[str, torch.Tensor], name: str) -> dict[str, torch.Tensor]:
+    """The state dict of network (or loss extra) ``name`` among a training state file's tensors."""
+    prefix = f"model.{name}."
+    return {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
+
+
 def _restore(
     phase: Phase,
     optimizer: torch.optim.Optimizer,
@@ -379,10 +385,7 @@ def _restore(
     info: Mapping[str, Any],
 ) -> None:
     for name, module in {**phase.networks, **phase.extras}.items():
-        prefix = f"model.{name}."
-        module.load_state_dict(
-            {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
-        )
+        module.load_state_dict(network_state(tensors, name))
     optimizer.load_state_dict(checkpoint_io.join_state_dict(info["optimizer"], tensors))
     scaler_state = checkpoint_io.join_state_dict(info["scaler"], tensors)
     if scaler_state:  # a disabled scaler (CPU) saves {} and refuses to load it

@@ -47,6 +47,7 @@ from tasks.scene import EVAL_SEED_BASE, make_scene_rig
 from tasks.scoring import touches
 from tasks.sim_setups import sim_setup, sim_world
 from tasks.sliding import TaskSetup, footprint_m, rig_session
+from training.trainer import network_state
 
 U8 = npt.NDArray[np.uint8]
 F32 = npt.NDArray[np.float32]
@@ -62,11 +63,7 @@ def perception_from_state(state: Path, config_path: Path, root: Path) -> Percept
     (loading it refuses weights of another model)."""
     config = load_config(Settings, config_path).training
     tensors = load_file(str(state))
-    networks: dict[str, dict[str, torch.Tensor]] = {"vision": {}, "tactile": {}}
-    for key, value in tensors.items():
-        _, name, rest = key.split(".", 2) if key.startswith("model.") else ("", "", "")
-        if name in networks:
-            networks[name][rest] = value
+    networks = {name: network_state(tensors, name) for name in ("vision", "tactile")}
     return published_perception(root, f"probe-{state.stem}", config, networks)
 
 
