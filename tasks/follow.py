@@ -38,7 +38,7 @@ from tasks.anomaly import FIGURE_NAME
 from tasks.baselines import EllipseFollower
 from tasks.errors import TaskError
 from tasks.perception import Perception, PerceptionError, trial_background
-from tasks.primitives import EdgeFollower, wrap_angle
+from tasks.primitives import EdgeFollower, HalfTurn, wrap_angle
 from tasks.results import TaskResult
 from tasks.scoring import LOST_READINGS, FollowMonitor, followed_share, touches
 from tasks.sim_setups import sim_setup
@@ -140,6 +140,7 @@ def run_follow(
     smoothing: float = 0.8,
     lateral_gain: float = 1.0,
     lost_readings: int = LOST_READINGS,
+    half_turn: HalfTurn = "fold",
     slide_config: SlideConfig | None = None,
     out_dir: Path | None = None,
 ) -> TaskResult:
@@ -147,6 +148,8 @@ def run_follow(
 
     ``lateral_gain`` scales the centering offset T in the step direction R^ + gain * T (1: the
     paper's plain sum). ``lost_readings``: misses in a row that end contact with the feature.
+    ``half_turn``: how the follower tells the two senses of a line apart
+    (:class:`~tasks.primitives.EdgeFollower`).
     """
     if method not in FOLLOW_METHODS:
         raise TaskError(f"unknown follow method {method!r}; choose {', '.join(FOLLOW_METHODS)}")
@@ -169,7 +172,10 @@ def run_follow(
             frames = [capture_camera(rig, s) for s in reference_shots(shot, perception.field_mm)]
             views = reference_views(perception, frames, shot.direction)
             follower = EdgeFollower(
-                smoothing, perception.config.rotation_bins, initial_heading=start_heading
+                smoothing,
+                perception.config.rotation_bins,
+                initial_heading=start_heading,
+                half_turn=half_turn,
             )
             no_contact = trial_background(perception, rig, setup.start, setup.yaw)
             policy = rotation_policy(
@@ -233,6 +239,10 @@ def run_follow(
             "lateral_gain": lateral_gain,
             "lost_readings": float(lost_readings),
         },
-        details={**slide_details(record, setup), **scoring},
+        details={
+            **slide_details(record, setup),
+            **scoring,
+            **({"half_turn": half_turn} if method == "ssvtp" else {}),
+        },
         figure=str(figure) if figure is not None else None,
     )

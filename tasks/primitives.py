@@ -33,6 +33,8 @@ import numpy.typing as npt
 
 F32 = npt.NDArray[np.float32]
 State = Literal["warmup", "normal", "candidate", "confirmed", "rejected"]
+HalfTurn = Literal["fold", "twin"]
+HALF_TURN_RULES: tuple[str, ...] = ("fold", "twin")
 
 SLOW_SPEED = 0.2  # the paper: "slowed to 20 % speed when a candidate is detected"
 
@@ -369,6 +371,34 @@ def _refined_angle(p: npt.NDArray[np.float64], best: int) -> float:
     return float(best * width + width * float(nxt - prev) / total) % (2 * math.pi)
 
 
+def fold_half_turn(probs: F32) -> tuple[npt.NDArray[np.float64], float]:
+    """A distribution over N_b turns folded onto the half circle, and the folded bins' width.
+
+    Bin k's centre is k * 360 / N_b degrees; modulo 180 degrees it lands on (2k mod N_b) * 180 /
+    N_b. For even N_b bin k and its opposite k + N_b / 2 share a folded bin (N_b / 2 of them,
+    as wide as before); for odd N_b the opposite of a centre falls between two centres, so the
+    N_b folded centres interleave at half the width.
+    """
+    p = np.asarray(probs, dtype=np.float64)
+    n = p.shape[0]
+    if n % 2 == 0:
+        return p[: n // 2] + p[n // 2 :], 2 * math.pi / n
+    folded = np.zeros(n)
+    folded[(2 * np.arange(n)) % n] = p
+    return folded, math.pi / n
+
+
+def rotation_axis(probs: F32) -> float:
+    """The line a distribution over turns supports, whichever its sense: the heaviest bin of
+    :func:`fold_half_turn` moved towards its heavier neighbour; radians in [0, pi)."""
+    q, width = fold_half_turn(probs)
+    m = q.shape[0]
+    best = int(np.argmax(q))
+    prev, nxt = q[(best - 1) % m], q[(best + 1) % m]
+    total = max(float(prev + q[best] + nxt), 1e-12)
+    return float(best * width + width * float(nxt - prev) / total) % math.pi
+
+
 def rotation_modes(probs: F32, mode_ratio: float = 0.5) -> list[float]:
     """Relative rotations (radians in [0, 2pi)) the distribution supports: the refined best bin,
     and the refined best bin of the opposite half circle (centres more than 90 degrees away)
@@ -412,8 +442,15 @@ class EdgeFollower:
     in the tactile image the direction to follow is +x turned by the relative rotation. Image
     columns run along tool +x and rows along tool -y, so counter-clockwise on screen is
     counter-clockwise in the tool frame: **raw heading R_t = the relative rotation**. Of the
-    distribution's modes (:func:`rotation_modes`: the best bin and its +-180 degree twin when
-    that is at least ``mode_ratio`` of it) the one nearest the previous smoothed heading wins.
+    distribution's two senses the one nearest the previous smoothed heading wins: with
+    ``half_turn = "fold"`` (the default) the line is the distribution's heaviest axis
+    (:func:`rotation_axis`, bins opposite each other counted together) and the previous heading
+    alone gives its sense; with ``"twin"`` the best bin wins unless its +-180 degree twin holds at
+    least ``mode_ratio`` of it (:func:`rotation_modes`). A cable or a seam looks the same either
+    way round, so a network trained over the full turn splits, or arbitrarily breaks, the tie
+    between the senses; the sense the slide goes in is the one continuity says (BENCHMARKS.md
+    "Paper experiments": on the sim's cable and seams "twin" turned back at the first reading in
+    most trials).
 
     Smoothing: R^_t = lambda R_t + (1 - lambda) R^_{t-1} on unit vectors, renormalised each
     step (R^ is a direction; left unnormalised its length would shrink at every turn and give
@@ -432,14 +469,20 @@ class EdgeFollower:
         smoothing: float = 0.8,
         bins: int = 18,
         initial_heading: float = 0.0,
+        half_turn: HalfTurn = "fold",
         mode_ratio: float = 0.5,
     ) -> None:
         if not 0.0 < smoothing <= 1.0:
             raise ValueError(f"smoothing lambda must be in (0, 1], got {smoothing}")
         if bins < 2:
             raise ValueError(f"bins must be >= 2, got {bins}")
+        if half_turn not in HALF_TURN_RULES:
+            raise ValueError(
+                f"half_turn must be one of {', '.join(HALF_TURN_RULES)}, got {half_turn!r}"
+            )
         self.smoothing = float(smoothing)
         self.bins = int(bins)
+        self.half_turn = half_turn
         self.mode_ratio = float(mode_ratio)
         self._vec = np.array([math.cos(initial_heading), math.sin(initial_heading)])
 
@@ -458,7 +501,11 @@ class EdgeFollower:
             if not math.isfinite(value):
                 raise ValueError(f"{name}_confidence must be finite, got {value}")
         previous = self.heading
-        modes = rotation_modes(p.astype(np.float32), self.mode_ratio)
+        if self.half_turn == "fold":
+            axis = rotation_axis(p.astype(np.float32))
+            modes = [axis, axis + math.pi]
+        else:
+            modes = rotation_modes(p.astype(np.float32), self.mode_ratio)
         raw = min(modes, key=lambda a: abs(wrap_angle(a - previous)))
         r = np.array([math.cos(raw), math.sin(raw)])
         blended = self.smoothing * r + (1.0 - self.smoothing) * self._vec

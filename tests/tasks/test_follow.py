@@ -32,6 +32,7 @@ def test_ssvtp_runner_with_a_tiny_checkpoint(tmp_path: Path) -> None:
     assert result.score is not None and 0.0 <= result.score <= 1.0
     assert result.details["stop_reason"] in ("monitor", "max_distance", "path_end")
     assert result.thresholds["smoothing"] == 0.8 and result.readings >= 1
+    assert result.details["half_turn"] == "fold"
 
 
 def test_a_checkpoint_without_rotation_network_is_refused_before_moving(tmp_path: Path) -> None:

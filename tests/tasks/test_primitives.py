@@ -13,11 +13,14 @@ from tasks.primitives import (
     EdgeFollower,
     FeatureSearch,
     FollowCommand,
+    HalfTurn,
     KnnClassifier,
     adaptive_search_threshold,
     calibrate_similarity_threshold,
+    fold_half_turn,
     localization_heatmap,
     reference_shifts_mm,
+    rotation_axis,
     rotation_modes,
 )
 
@@ -248,17 +251,44 @@ def test_centering_picks_the_more_confident_side() -> None:
     assert left == (0.0, -8.0) and right == (0.0, 8.0)
 
 
-def test_plus_minus_180_resolved_towards_previous_heading() -> None:
+@pytest.mark.parametrize("half_turn", ["fold", "twin"])
+def test_plus_minus_180_resolved_towards_previous_heading(half_turn: HalfTurn) -> None:
     # a symmetric feature: modes at 20 and 200 degrees, the 200 one slightly stronger
     probs = _peaked(18, 10, twin=0.9)  # bin 10 = 200 degrees, twin bin 1 = 20 degrees
-    ahead = EdgeFollower(smoothing=1.0, initial_heading=math.radians(10)).update(probs, 0, 0)
-    assert math.degrees(ahead.heading) == pytest.approx(20, abs=1e-4)
-    back = EdgeFollower(smoothing=1.0, initial_heading=math.radians(190)).update(probs, 0, 0)
-    assert math.degrees(back.heading) % 360 == pytest.approx(200, abs=1e-4)
-    # a weak twin is not a mode: the best bin wins even against the previous heading
+    ahead = EdgeFollower(1.0, initial_heading=math.radians(10), half_turn=half_turn)
+    assert math.degrees(ahead.update(probs, 0, 0).heading) == pytest.approx(20, abs=1e-4)
+    back = EdgeFollower(1.0, initial_heading=math.radians(190), half_turn=half_turn)
+    assert math.degrees(back.update(probs, 0, 0).heading) % 360 == pytest.approx(200, abs=1e-4)
+
+
+def test_weak_twin_turns_back_only_under_the_twin_rule() -> None:
+    # the network says 200 degrees, hardly 20; the slide came in at 10 degrees
     lone = _peaked(18, 10, twin=0.3)
-    cmd = EdgeFollower(smoothing=1.0, initial_heading=math.radians(10)).update(lone, 0, 0)
-    assert math.degrees(cmd.heading) % 360 == pytest.approx(200, abs=1e-4)
+    twin = EdgeFollower(1.0, initial_heading=math.radians(10), half_turn="twin")
+    assert math.degrees(twin.update(lone, 0, 0).heading) % 360 == pytest.approx(200, abs=1e-4)
+    fold = EdgeFollower(1.0, initial_heading=math.radians(10))
+    assert math.degrees(fold.update(lone, 0, 0).heading) == pytest.approx(20, abs=1e-4)
+    with pytest.raises(ValueError, match="half_turn"):
+        EdgeFollower(half_turn="nearest")  # type: ignore[arg-type]
+
+
+def test_rotation_axis_folds_opposite_bins_together() -> None:
+    # 18 bins: 60 and 240 degrees are one axis; together they outweigh a lone 100 degrees
+    p = np.zeros(18)
+    p[[3, 12, 5]] = [0.3, 0.3, 0.4]
+    assert rotation_axis(p.astype(np.float32)) == pytest.approx(math.radians(60), abs=1e-6)
+    q, width = fold_half_turn(p.astype(np.float32))
+    assert q.shape == (9,) and width == pytest.approx(math.radians(20))
+    # refined towards the heavier folded neighbour, across the fold: bins 8 (160) and 9 (180 = 0)
+    p = np.zeros(18)
+    p[[8, 9]] = [0.4, 0.6]
+    assert math.degrees(rotation_axis(p.astype(np.float32))) == pytest.approx(172, abs=1e-4)
+    # 9 bins (the authors'): opposites fall between centres, so the folded grid is 20 degrees
+    p = np.zeros(9)
+    p[5] = 1.0  # 200 degrees -> 20 degrees on the half circle
+    q, width = fold_half_turn(p.astype(np.float32))
+    assert q.shape == (9,) and width == pytest.approx(math.radians(20))
+    assert math.degrees(rotation_axis(p.astype(np.float32))) == pytest.approx(20, abs=1e-4)
 
 
 def test_follower_rejects_bad_distributions() -> None:
