@@ -213,6 +213,7 @@ class RotationOptimConfig(OptimConfig):
 
 
 RotationKind = Literal["turn_scan", "stacked"]
+RotationPeriod = Literal[360, 180]
 
 
 class RotationConfig(BaseModel):
@@ -229,6 +230,13 @@ class RotationConfig(BaseModel):
     kind: RotationKind = "turn_scan"
     backbone: BackboneName = "regnet_y_800mf"
     bins: int = Field(18, ge=2, le=360, description="N_b (paper: 18, code: 9)")
+    period_deg: RotationPeriod = Field(
+        360,
+        description="360: the relative rotation over the full turn (the paper's); 180: labels "
+        "modulo 180 degrees, trained on the distribution folded onto the half circle (bin k "
+        "and k + N_b/2 count together), for two-fold symmetric features whose sense edge "
+        "following takes from its previous heading; needs an even N_b",
+    )
     hidden: int = Field(256, ge=8, description="stacked: width of the MLP head")
     map_channels: int = Field(
         16, ge=1, le=256, description="turn_scan: channels of the compared feature maps"
@@ -239,6 +247,15 @@ class RotationConfig(BaseModel):
         description=PRETRAINED_HELP,
     )
     optim: RotationOptimConfig = Field(default_factory=RotationOptimConfig)
+
+    @model_validator(mode="after")
+    def _half_turn_needs_even_bins(self) -> RotationConfig:
+        if self.period_deg == 180 and self.bins % 2:
+            raise ValueError(
+                f"rotation period_deg = 180 needs an even number of bins (a bin and its "
+                f"opposite fold together), got bins = {self.bins}"
+            )
+        return self
 
 
 class ValidationConfig(BaseModel):
@@ -342,6 +359,9 @@ class ModelSpec(BaseModel):
         "stacked", description="which rotation network (checkpoints before turn_scan: stacked)"
     )
     rotation_map_channels: int | None = Field(None, ge=1, le=256)
+    rotation_period_deg: RotationPeriod = Field(
+        360, description="180: the rotation network was trained modulo a half turn"
+    )
     tactile_contact_gain: float | None = Field(
         None, description="set: tactile inputs are contact images with this gain (see encoder)"
     )

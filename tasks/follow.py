@@ -161,6 +161,12 @@ def run_follow(
                 f"checkpoint {perception.version} has no rotation network; edge following "
                 f"needs one (or use --method ellipse)"
             )
+        if half_turn == "twin" and perception.checkpoint.manifest.model.rotation_period_deg == 180:
+            raise TaskError(
+                f"checkpoint {perception.version}'s rotation network was trained modulo 180 "
+                "degrees: it does not tell a line's two senses apart, so follow with "
+                "half_turn='fold'"
+            )
     with rig_session(rig):
         setup = setup or sim_setup("follow", rig, trial)
         shot: CameraShot | None = setup.shot

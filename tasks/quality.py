@@ -44,6 +44,7 @@ from hardware.sim.surface import Surface
 from training.data import view_config
 from training.loader import LoadedCheckpoint
 from training.metrics import circular_bin_distance, embed_pairs, retrieval_ranks
+from training.rotation import predicted_bins
 
 HOMOGENEOUS = {"fabric", "towel", "foam"}  # interiors that repeat; everything else is a feature
 LINE_KINDS = {"seam", "thread", "cable", "zipper", "towel_edge"}
@@ -220,7 +221,8 @@ def rotation_predictions(
     checkpoint: LoadedCheckpoint, reader: ShardReader, indices: Sequence[int], seed: int = 0
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(predicted bin, true bin, true relative angle in degrees) per held-out pair: each pair
-    turned by a relative rotation drawn from ``seed`` (the checkpoint's validation views)."""
+    turned by a relative rotation drawn from ``seed`` (the checkpoint's validation views).
+    Bins of a network trained modulo 180 degrees are on the half turn, predicted and true."""
     net = checkpoint.rotation
     if net is None:
         raise ValueError(f"checkpoint {checkpoint.manifest.version} has no rotation network")
@@ -230,34 +232,43 @@ def rotation_predictions(
     predicted, labels, angles = [], [], []
     for batch in DataLoader(pairs, batch_size=64, shuffle=False):
         logits = net(batch["vision"][:, :1], batch["tactile"])
-        predicted.append(logits.argmax(dim=-1))
-        labels.append(batch["label"])
+        best, label, _ = predicted_bins(logits, batch["label"], spec.rotation_period_deg)
+        predicted.append(best)
+        labels.append(label)
         angles.append(batch["relative_deg"])
     return torch.cat(predicted), torch.cat(labels), torch.cat(angles)
 
 
 def rotation_accuracy_by_truth(
-    predicted: torch.Tensor, labels: torch.Tensor, truth: Sequence[PairTruth], bins: int
+    predicted: torch.Tensor,
+    labels: torch.Tensor,
+    truth: Sequence[PairTruth],
+    bins: int,
+    period_deg: int = 360,
 ) -> dict[str, float]:
     """Within one bin, overall and on oriented pairs; also modulo 180 degrees (a seam or a
-    cable reads the same turned half way round, and edge following resolves that itself)."""
-    distance = circular_bin_distance(predicted.long(), labels.long(), bins)
-    half = bins // 2
-    half_turn = torch.minimum(distance, (half - distance).abs()) if bins % 2 == 0 else distance
+    cable reads the same turned half way round, and edge following resolves that itself).
+    A network trained modulo 180 degrees (bins on the half turn) has the modulo-180 figures
+    only: over the full turn it does not say."""
     oriented = torch.tensor([t.oriented for t in truth], dtype=torch.bool)
+    if period_deg == 180:
+        half_turn = circular_bin_distance(predicted.long(), labels.long(), bins // 2)
+        distance = None
+    else:
+        distance = circular_bin_distance(predicted.long(), labels.long(), bins)
+        half = bins // 2
+        half_turn = torch.minimum(distance, (half - distance).abs()) if bins % 2 == 0 else distance
     result = {
-        "rotation_within1": float((distance <= 1).float().mean()),
         "rotation_within1_mod180": float((half_turn <= 1).float().mean()),
         "pairs": float(len(truth)),
     }
+    if distance is not None:
+        result["rotation_within1"] = float((distance <= 1).float().mean())
     if bool(oriented.any()):
-        result.update(
-            {
-                "oriented_within1": float((distance[oriented] <= 1).float().mean()),
-                "oriented_within1_mod180": float((half_turn[oriented] <= 1).float().mean()),
-                "oriented_pairs": float(oriented.sum()),
-            }
-        )
+        result["oriented_within1_mod180"] = float((half_turn[oriented] <= 1).float().mean())
+        result["oriented_pairs"] = float(oriented.sum())
+        if distance is not None:
+            result["oriented_within1"] = float((distance[oriented] <= 1).float().mean())
     return result
 
 
@@ -286,5 +297,6 @@ def quality_report(
     if checkpoint.rotation is not None:
         predicted, labels, _ = rotation_predictions(checkpoint, reader, indices, seed)
         bins = checkpoint.manifest.model.rotation_bins or 18
-        report["rotation"] = rotation_accuracy_by_truth(predicted, labels, truth, bins)
+        period = checkpoint.manifest.model.rotation_period_deg
+        report["rotation"] = rotation_accuracy_by_truth(predicted, labels, truth, bins, period)
     return report

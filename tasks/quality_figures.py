@@ -29,6 +29,7 @@ from dataset.reader import ShardReader
 from tasks.quality import PairTruth
 from training.data import view_config
 from training.loader import LoadedCheckpoint
+from training.rotation import fold_half_turn
 
 U8 = npt.NDArray[np.uint8]
 TILE = 96
@@ -167,6 +168,7 @@ def rotation_figure(
         raise ValueError(f"checkpoint {checkpoint.manifest.version} has no rotation network")
     config = view_config(checkpoint.manifest.model)
     bins = checkpoint.manifest.model.rotation_bins or 18
+    period = checkpoint.manifest.model.rotation_period_deg
     oriented = [i for i, t in enumerate(truth) if t.oriented] or list(range(len(truth)))
     rng = np.random.default_rng(seed)
     chosen = rng.choice(oriented, size=min(pairs, len(oriented)), replace=False)
@@ -178,13 +180,18 @@ def rotation_figure(
         vision = torch.from_numpy(v).float().div(255.0)[None, None]
         upright = torch.from_numpy(t).float().div(255.0).permute(2, 0, 1)[None]
         turned = turn_views(upright, torch.tensor([relative]), config)
-        predicted = float(net(vision, turned).argmax(dim=-1)) * 360.0 / bins
+        logits = net(vision, turned)
+        if period == 180:  # the half-turn bin, drawn in the sense nearest the truth
+            best = float(fold_half_turn(logits).argmax(dim=-1)) * 360.0 / bins
+            predicted = min((best, best + 180.0), key=lambda a: _turn_error(a, relative))
+        else:
+            predicted = float(logits.argmax(dim=-1)) * 360.0 / bins
         back = turn_views(turned, torch.tensor([-predicted]), config)
         as_u8 = [
             (x[0].permute(1, 2, 0).clamp(0, 1).numpy() * 255).astype(np.uint8)
             for x in (turned, back)
         ]
-        error = abs((predicted - relative + 180.0) % 360.0 - 180.0)
+        error = _turn_error(predicted, relative)
         ok = error <= 30.0
         rows.append(
             [
@@ -196,6 +203,10 @@ def rotation_figure(
     # two pairs to a line: the sheet stays about square
     merged = [rows[i] + (rows[i + 1] if i + 1 < len(rows) else []) for i in range(0, len(rows), 2)]
     return _grid(merged)
+
+
+def _turn_error(predicted_deg: float, true_deg: float) -> float:
+    return abs((predicted_deg - true_deg + 180.0) % 360.0 - 180.0)
 
 
 def write_png(path: Path, image: U8) -> str:

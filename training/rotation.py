@@ -179,6 +179,35 @@ def direction(probs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.remainder(angle, 2 * math.pi), best
 
 
+def fold_half_turn(logits: torch.Tensor) -> torch.Tensor:
+    """(B, N_b) logits -> (B, N_b / 2) logits of the distribution folded onto the half circle:
+    folded bin j is bins j and j + N_b / 2 together (their log-sum-exp), so its softmax is the
+    sum of the two probabilities. N_b must be even."""
+    half = logits.shape[-1] // 2
+    return torch.logsumexp(torch.stack([logits[..., :half], logits[..., half:]]), dim=0)
+
+
+def rotation_loss(logits: torch.Tensor, labels: torch.Tensor, period_deg: int) -> torch.Tensor:
+    """Cross-entropy of the relative-rotation bin; with ``period_deg = 180`` on the folded
+    distribution against the label modulo a half turn."""
+    logits = logits.float()
+    if period_deg == 180:
+        half = logits.shape[-1] // 2
+        return nn.functional.cross_entropy(fold_half_turn(logits), labels % half)
+    return nn.functional.cross_entropy(logits, labels)
+
+
+def predicted_bins(
+    logits: torch.Tensor, labels: torch.Tensor, period_deg: int
+) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """(predicted bin, true bin, number of bins) on the network's own circle: the full turn,
+    or for ``period_deg = 180`` the half turn (folded argmax, labels modulo N_b / 2)."""
+    if period_deg == 180:
+        half = logits.shape[-1] // 2
+        return fold_half_turn(logits.float()).argmax(dim=-1), labels % half, half
+    return logits.argmax(dim=-1), labels, logits.shape[-1]
+
+
 def predict_from_logits(logits: torch.Tensor) -> RotationPrediction:
     return predict_from_probs(torch.softmax(logits.float(), dim=-1))
 

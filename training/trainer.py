@@ -53,7 +53,7 @@ from training.losses import ContrastiveLoss
 from training.metrics import embed_pairs, rotation_accuracy, sampled_retrieval
 from training.models import build_encoders
 from training.registry import DraftFields, publish
-from training.rotation import build_rotation_net
+from training.rotation import build_rotation_net, predicted_bins, rotation_loss
 
 RUN_JSON = "run.json"
 PUBLISHED_JSON = "published.json"
@@ -273,20 +273,24 @@ class RotationPhase:
             rot["vision"].to(ctx.device, non_blocking=True),
             rot["tactile"].to(ctx.device, non_blocking=True),
         )
-        return nn.functional.cross_entropy(logits.float(), rot["label"].to(ctx.device))
+        label = rot["label"].to(ctx.device)
+        return rotation_loss(logits, label, self.config.rotation.period_deg)
 
     @torch.no_grad()
     def validate(self, dataset: Dataset[Any], ctx: DistContext) -> dict[str, float]:
-        net, bins = self.networks["rotation"], self.config.rotation.bins
+        """Accuracy on the network's own circle (the half turn for ``period_deg = 180``)."""
+        net, rotation = self.networks["rotation"], self.config.rotation
         predicted, labels = [], []
+        circle = rotation.bins
         for batch in _eval_batches(dataset, 256, self.config.run.num_workers):
-            rot = check_rotation_batch(batch, bins, self.config.encoder.input_size)
+            rot = check_rotation_batch(batch, rotation.bins, self.config.encoder.input_size)
             logits = net(rot["vision"].to(ctx.device), rot["tactile"].to(ctx.device))
-            predicted.append(logits.argmax(dim=-1).cpu())
-            labels.append(rot["label"])
+            best, label, circle = predicted_bins(logits.cpu(), rot["label"], rotation.period_deg)
+            predicted.append(best)
+            labels.append(label)
         if not predicted:
             return {}
-        return rotation_accuracy(torch.cat(predicted), torch.cat(labels), bins)
+        return rotation_accuracy(torch.cat(predicted), torch.cat(labels), circle)
 
 
 # --- metrics out ------------------------------------------------------------------------------
@@ -641,6 +645,7 @@ def model_spec(config: TrainingConfig, with_rotation: bool) -> ModelSpec:
         rotation_hidden=config.rotation.hidden if with_rotation else None,
         rotation_kind=config.rotation.kind,
         rotation_map_channels=config.rotation.map_channels if with_rotation else None,
+        rotation_period_deg=config.rotation.period_deg,
         tactile_contact_gain=config.encoder.contact_gain,
     )
 

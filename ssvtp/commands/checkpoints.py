@@ -124,8 +124,14 @@ def _show(args: argparse.Namespace) -> int:
         )
     rotation = quality.get("rotation")
     if rotation is not None:
-        oriented = rotation.get("oriented_within1")
-        line = f"  rotation within one bin: {rotation['rotation_within1']:.1%} overall"
+        # a network trained modulo 180 degrees has the half-turn figures only
+        suffix = "" if "rotation_within1" in rotation else "_mod180"
+        overall, oriented = (
+            rotation[f"rotation_within1{suffix}"],
+            rotation.get(f"oriented_within1{suffix}"),
+        )
+        what = "rotation within one bin" + (" modulo 180 degrees" if suffix else "")
+        line = f"  {what}: {overall:.1%} overall"
         if oriented is not None:
             line += f", {oriented:.1%} on oriented pairs"
         print(line)

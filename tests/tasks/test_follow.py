@@ -1,19 +1,25 @@
 """Edge following on the real sim rig: the ellipse baseline follows the S-cable, the SSVTP runner
-runs with a tiny checkpoint and refuses one without a rotation network before moving, and the
-followed share is measured along the centreline up to the loss of contact."""
+runs with a tiny checkpoint and refuses one without a rotation network before moving (and the
+twin rule on a network trained modulo 180 degrees), and the followed share is measured along
+the centreline up to the loss of contact."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tasks.errors import TaskError
 from tasks.follow import run_follow
 from tasks.perception import Perception, PerceptionError
 from tasks.scene import EVAL_SEED_BASE, make_scene_rig
 from tasks.scoring import contact_prefix, followed_share, project_to_line
 from tests.tasks.tiny_checkpoints import publish_tiny, publish_tiny_without_rotation
+from tests.training.conftest import draft_fields, tiny_config, tiny_networks
+from training.registry import Registry
+from training.trainer import model_spec
 
 
 def test_ellipse_baseline_follows_the_s_cable(tmp_path: Path) -> None:
@@ -33,6 +39,19 @@ def test_ssvtp_runner_with_a_tiny_checkpoint(tmp_path: Path) -> None:
     assert result.details["stop_reason"] in ("monitor", "max_distance", "path_end")
     assert result.thresholds["smoothing"] == 0.8 and result.readings >= 1
     assert result.details["half_turn"] == "fold"
+
+
+def test_a_half_turn_network_is_not_followed_by_the_twin_rule(tmp_path: Path) -> None:
+    config = tiny_config(rotation={"period_deg": 180})
+    fields = replace(draft_fields(), model=model_spec(config, with_rotation=True).model_dump())
+    Registry(tmp_path / "registry").publish(tiny_networks(), fields)
+    perception = Perception.from_registry(tmp_path / "registry", "latest", tmp_path / "cache")
+    assert perception.checkpoint.manifest.model.rotation_period_deg == 180
+    rig = make_scene_rig("s_cable", EVAL_SEED_BASE)
+    with pytest.raises(TaskError, match="modulo 180"):
+        run_follow(perception, rig, half_turn="twin")
+    assert not rig.arm.is_connected
+    assert run_follow(perception, rig, trial=0).details["half_turn"] == "fold"
 
 
 def test_a_checkpoint_without_rotation_network_is_refused_before_moving(tmp_path: Path) -> None:

@@ -88,6 +88,15 @@ def test_rotation_accuracy_on_oriented_pairs_and_modulo_half_a_turn() -> None:
     assert r["oriented_within1_mod180"] == 1.0 and r["oriented_pairs"] == 2.0
 
 
+def test_a_half_turn_network_is_scored_on_the_half_turn_only() -> None:
+    truth = [PairTruth("felt", str(i), i < 2) for i in range(4)]
+    labels = torch.tensor([0, 5, 3, 8]) % 9  # the half-turn bins of labels 0, 14, 3, 17
+    predicted = torch.tensor([1, 5, 7, 0])  # within one, right, off, within one across the fold
+    r = rotation_accuracy_by_truth(predicted, labels, truth, bins=18, period_deg=180)
+    assert r["rotation_within1_mod180"] == 0.75 and r["oriented_within1_mod180"] == 1.0
+    assert "rotation_within1" not in r and "oriented_within1" not in r
+
+
 def _nontrivial_png(path: Path) -> np.ndarray:
     image = cv2.imread(str(path))
     assert image is not None and image.shape[0] >= 96 and image.shape[1] >= 96

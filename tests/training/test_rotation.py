@@ -18,8 +18,11 @@ from training.rotation import (
     TurnScanRotationNet,
     confidence,
     direction,
+    fold_half_turn,
     predict,
     predict_from_probs,
+    predicted_bins,
+    rotation_loss,
 )
 
 N = 18
@@ -119,3 +122,37 @@ def test_turn_scan_scores_each_bin_by_turning_the_tactile_view_back() -> None:
     assert along < 0.35 * spread and along < 0.5 * back
     pred = predict(net, vision, tactile)
     assert torch.allclose(pred.probs.sum(-1), torch.ones(2))
+
+
+def test_folding_puts_a_bin_and_its_opposite_together() -> None:
+    logits = torch.randn(5, N)
+    folded = torch.softmax(fold_half_turn(logits), dim=-1)
+    p = torch.softmax(logits, dim=-1)
+    assert folded.shape == (5, N // 2)
+    assert torch.allclose(folded, p[:, : N // 2] + p[:, N // 2 :], atol=1e-6)
+
+
+def test_the_half_turn_loss_does_not_see_the_sense() -> None:
+    logits = torch.randn(6, N)
+    labels = torch.tensor([0, 3, 8, 9, 12, 17])
+    opposite = (labels + N // 2) % N
+    half = rotation_loss(logits, labels, 180)
+    assert torch.allclose(half, rotation_loss(logits, opposite, 180))
+    full = rotation_loss(logits, labels, 360)
+    assert not torch.allclose(full, rotation_loss(logits, opposite, 360))
+    # a network sure of the opposite bin is right on the half turn, wrong on the full one
+    sure = torch.full((1, N), -10.0)
+    sure[0, 12] = 10.0
+    assert float(rotation_loss(sure, torch.tensor([3]), 180)) < 1e-3
+    assert float(rotation_loss(sure, torch.tensor([3]), 360)) > 10
+    best, label, circle = predicted_bins(sure, torch.tensor([3]), 180)
+    assert (int(best), int(label), circle) == (3, 3, N // 2)
+    best, label, circle = predicted_bins(sure, torch.tensor([3]), 360)
+    assert (int(best), int(label), circle) == (12, 3, N)
+
+
+def test_a_half_turn_period_needs_an_even_number_of_bins() -> None:
+    assert RotationConfig().period_deg == 360
+    assert RotationConfig(bins=18, period_deg=180).period_deg == 180
+    with pytest.raises(ValueError, match="even number of bins"):
+        RotationConfig(bins=9, period_deg=180)

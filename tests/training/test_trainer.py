@@ -83,6 +83,23 @@ def test_the_rotation_phase_learns_relative_rotation_where_the_images_show_it(
     assert manifest.metrics["rotation_within1"] >= at_least, manifest.metrics
 
 
+def test_a_rotation_phase_modulo_half_a_turn_learns_and_says_so(tmp_path: Path) -> None:
+    # the same gratings as above, labels modulo 180 degrees: scored on the half turn
+    rotation = {"period_deg": 180, "optim": {"epochs": 3, "lr": 3e-3}}
+    config = tiny_config(optim={"epochs": 0}, rotation=rotation)
+    data = TrainingData(
+        pairs_train=SyntheticPairs(64, SIZE, seed=0),
+        pairs_val=SyntheticPairs(64, SIZE, seed=1),
+        rotation_train=SyntheticRotations(1024, 18, SIZE, seed=0),
+        rotation_val=SyntheticRotations(256, 18, SIZE, seed=1),
+        lineage={"version": "synthetic"},
+    )
+    manifest = train_and_publish(config, data, tmp_path / "run", tmp_path / "registry")
+    assert manifest is not None
+    assert manifest.model.rotation_period_deg == 180
+    assert manifest.metrics["rotation_within1"] >= 0.8, manifest.metrics
+
+
 class FailsOnce(Dataset[PairSample]):
     """Raises at the n-th item fetched, like a process dying mid-epoch."""
 
