@@ -449,8 +449,8 @@ class EdgeFollower:
     least ``mode_ratio`` of it (:func:`rotation_modes`). A cable or a seam looks the same either
     way round, so a network trained over the full turn splits, or arbitrarily breaks, the tie
     between the senses; the sense the slide goes in is the one continuity says (BENCHMARKS.md
-    "Paper experiments": on the sim's cable and seams "twin" turned back at the first reading in
-    most trials).
+    "Edge following: a line's sense from the previous heading": under "twin" 18 of Table III's
+    30 trials turned back at the first readings).
 
     Smoothing: R^_t = lambda R_t + (1 - lambda) R^_{t-1} on unit vectors, renormalised each
     step (R^ is a direction; left unnormalised its length would shrink at every turn and give

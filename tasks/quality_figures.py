@@ -29,7 +29,7 @@ from dataset.reader import ShardReader
 from tasks.quality import PairTruth
 from training.data import view_config
 from training.loader import LoadedCheckpoint
-from training.rotation import fold_half_turn
+from training.rotation import fold_half_turn_logits
 
 U8 = npt.NDArray[np.uint8]
 TILE = 96
@@ -182,7 +182,7 @@ def rotation_figure(
         turned = turn_views(upright, torch.tensor([relative]), config)
         logits = net(vision, turned)
         if period == 180:  # the half-turn bin, drawn in the sense nearest the truth
-            best = float(fold_half_turn(logits).argmax(dim=-1)) * 360.0 / bins
+            best = float(fold_half_turn_logits(logits).argmax(dim=-1)) * 360.0 / bins
             predicted = min((best, best + 180.0), key=lambda a: _turn_error(a, relative))
         else:
             predicted = float(logits.argmax(dim=-1)) * 360.0 / bins

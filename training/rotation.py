@@ -179,7 +179,7 @@ def direction(probs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.remainder(angle, 2 * math.pi), best
 
 
-def fold_half_turn(logits: torch.Tensor) -> torch.Tensor:
+def fold_half_turn_logits(logits: torch.Tensor) -> torch.Tensor:
     """(B, N_b) logits -> (B, N_b / 2) logits of the distribution folded onto the half circle:
     folded bin j is bins j and j + N_b / 2 together (their log-sum-exp), so its softmax is the
     sum of the two probabilities. N_b must be even."""
@@ -193,7 +193,7 @@ def rotation_loss(logits: torch.Tensor, labels: torch.Tensor, period_deg: int) -
     logits = logits.float()
     if period_deg == 180:
         half = logits.shape[-1] // 2
-        return nn.functional.cross_entropy(fold_half_turn(logits), labels % half)
+        return nn.functional.cross_entropy(fold_half_turn_logits(logits), labels % half)
     return nn.functional.cross_entropy(logits, labels)
 
 
@@ -204,7 +204,7 @@ def predicted_bins(
     or for ``period_deg = 180`` the half turn (folded argmax, labels modulo N_b / 2)."""
     if period_deg == 180:
         half = logits.shape[-1] // 2
-        return fold_half_turn(logits.float()).argmax(dim=-1), labels % half, half
+        return fold_half_turn_logits(logits.float()).argmax(dim=-1), labels % half, half
     return logits.argmax(dim=-1), labels, logits.shape[-1]
 
 

@@ -16,8 +16,9 @@ import torch
 from dataset.versions import DatasetStore, create_version
 from tasks.quality import PairTruth, label_pairs, retrieval_by_kind, rotation_accuracy_by_truth
 from tests.sim_data import collect_sim_shards
-from tests.training.conftest import REPO, draft_fields, subprocess_env, tiny_networks
+from tests.training.conftest import REPO, draft_fields, subprocess_env, tiny_config, tiny_networks
 from training.registry import Registry
+from training.trainer import model_spec
 
 
 @pytest.fixture(scope="module")
@@ -128,6 +129,26 @@ def test_checkpoints_show_writes_the_figures_and_the_report(
         "retrieval"
     ]
     assert 0.0 <= report["rotation"]["rotation_within1"] <= 1.0
+
+
+def test_a_half_turn_network_is_shown_on_the_half_turn(published: Path, tmp_path: Path) -> None:
+    # the same networks, declared trained modulo 180 degrees, in a registry of their own
+    dataset = json.loads((published / "checkpoints" / "v0001" / "manifest.json").read_text())
+    spec = model_spec(tiny_config(rotation={"period_deg": 180}), with_rotation=True)
+    fields = replace(draft_fields(), dataset=dataset["dataset"], model=spec.model_dump())
+    Registry(tmp_path / "registry").publish(tiny_networks(), fields)
+    cmd = [
+        sys.executable, "-m", "ssvtp.cli", "checkpoints", "show", "latest", "--data",
+        str(published), "--registry", str(tmp_path / "registry"), "--out", str(tmp_path / "show"),
+    ]  # fmt: skip
+    proc = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=300, cwd=REPO, env=subprocess_env()
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "rotation within one bin modulo 180 degrees" in proc.stdout
+    rotation = json.loads((tmp_path / "show" / "quality.json").read_text())["rotation"]
+    assert 0.0 <= rotation["rotation_within1_mod180"] <= 1.0 and "rotation_within1" not in rotation
+    _nontrivial_png(tmp_path / "show" / "rotation.png")
 
 
 def test_checkpoints_show_without_its_dataset_is_one_line(tmp_path: Path) -> None:

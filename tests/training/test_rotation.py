@@ -18,7 +18,7 @@ from training.rotation import (
     TurnScanRotationNet,
     confidence,
     direction,
-    fold_half_turn,
+    fold_half_turn_logits,
     predict,
     predict_from_probs,
     predicted_bins,
@@ -126,7 +126,7 @@ def test_turn_scan_scores_each_bin_by_turning_the_tactile_view_back() -> None:
 
 def test_folding_puts_a_bin_and_its_opposite_together() -> None:
     logits = torch.randn(5, N)
-    folded = torch.softmax(fold_half_turn(logits), dim=-1)
+    folded = torch.softmax(fold_half_turn_logits(logits), dim=-1)
     p = torch.softmax(logits, dim=-1)
     assert folded.shape == (5, N // 2)
     assert torch.allclose(folded, p[:, : N // 2] + p[:, N // 2 :], atol=1e-6)
