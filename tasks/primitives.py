@@ -362,13 +362,14 @@ def rotation_confidence(probs: F32) -> float:
     return float(np.var(np.asarray(probs, dtype=np.float64)))
 
 
-def _refined_angle(p: npt.NDArray[np.float64], best: int) -> float:
-    """Bin ``best``'s centre moved towards its heavier neighbour (training.rotation.direction)."""
+def _refined_angle(p: npt.NDArray[np.float64], best: int, width: float | None = None) -> float:
+    """Bin ``best``'s centre moved towards its heavier neighbour (training.rotation.direction),
+    on the circle of ``p``'s bins, each ``width`` wide (default: the full turn)."""
     n = p.shape[0]
-    width = 2 * math.pi / n
+    width = 2 * math.pi / n if width is None else width
     prev, nxt = p[(best - 1) % n], p[(best + 1) % n]
     total = max(float(prev + p[best] + nxt), 1e-12)
-    return float(best * width + width * float(nxt - prev) / total) % (2 * math.pi)
+    return float(best * width + width * float(nxt - prev) / total) % float(n * width)
 
 
 def fold_half_turn(probs: F32) -> tuple[npt.NDArray[np.float64], float]:
@@ -392,11 +393,7 @@ def rotation_axis(probs: F32) -> float:
     """The line a distribution over turns supports, whichever its sense: the heaviest bin of
     :func:`fold_half_turn` moved towards its heavier neighbour; radians in [0, pi)."""
     q, width = fold_half_turn(probs)
-    m = q.shape[0]
-    best = int(np.argmax(q))
-    prev, nxt = q[(best - 1) % m], q[(best + 1) % m]
-    total = max(float(prev + q[best] + nxt), 1e-12)
-    return float(best * width + width * float(nxt - prev) / total) % math.pi
+    return _refined_angle(q, int(np.argmax(q)), width)
 
 
 def rotation_modes(probs: F32, mode_ratio: float = 0.5) -> list[float]:

@@ -281,7 +281,7 @@ class RotationPhase:
         """Accuracy on the network's own circle (the half turn for ``period_deg = 180``)."""
         net, rotation = self.networks["rotation"], self.config.rotation
         predicted, labels = [], []
-        circle = rotation.bins
+        circle = rotation.bins  # the half turn's, once a batch says so
         for batch in _eval_batches(dataset, 256, self.config.run.num_workers):
             rot = check_rotation_batch(batch, rotation.bins, self.config.encoder.input_size)
             logits = net(rot["vision"].to(ctx.device), rot["tactile"].to(ctx.device))
