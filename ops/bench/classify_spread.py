@@ -1,0 +1,150 @@
+"""How much Table IV (towel classification) moves with its scenes, and what the embedding holds.
+
+Table IV as ``ssvtp eval --seed k`` runs it (``tasks.classify.evaluate_classification`` on the
+towels scenes at ``EVAL_SEED_BASE + 100 k + 50``: two test scenes, one canonical scene, 108
+queries), for k = 0 .. ``--seeds`` - 1, one line a seed and the mean and spread of each class.
+The classifier stands on 4 canonical camera images a class from one scene, so one seed says
+little: compare checkpoints by the mean.
+
+``--pairings`` adds, per seed, a k-NN (k = 5, cosine) with 20 canonical points a class on the
+canonical scene (no augmentation) queried by 18 points a class on each test scene, in the four
+pairings of the modalities: whether the embedding tells corners from edges at all, within a
+modality as well as across (the protocol's is tactile queries against vision canonicals).
+
+Usage: .venv/bin/python ops/bench/classify_spread.py --registry DATA/checkpoints [--seeds 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from tasks.classify import (
+    CANONICAL_SALT,
+    CLASSES,
+    QUERY_SALT,
+    evaluate_classification,
+    labelled_points,
+)
+from tasks.motion import look_at
+from tasks.perception import Perception, trial_background
+from tasks.scene import EVAL_SEED_BASE, make_scene_rig
+from tasks.touch import press
+
+F32 = npt.NDArray[np.float32]
+TEST_SCENES = 2  # ssvtp eval's classification_scenes
+PAIRING_CANONICAL = 20
+PAIRING_QUERIES = 18
+PAIRING_K = 5
+
+
+def eval_seed(k: int) -> int:
+    """The towels scenes' first seed under ``ssvtp eval --seed k`` (tasks.evaluate)."""
+    return EVAL_SEED_BASE + 100 * k + 50
+
+
+def table_iv(perception: Perception, seed: int) -> dict[str, float]:
+    result = evaluate_classification(perception, seed=seed, scenes=TEST_SCENES)
+    row = {c: 100.0 * (result.per_class[c]["accuracy"] or 0.0) for c in CLASSES}
+    row["overall"] = 100.0 * (result.accuracy or 0.0)
+    return row
+
+
+def embedded_points(
+    perception: Perception, seed: int, per_class: int, salt: int
+) -> tuple[F32, F32, list[str]]:
+    """Tactile and vision embeddings of ``per_class`` labelled points a class on a scene."""
+    rig = make_scene_rig("towels", seed)
+    points = labelled_points(rig, dict.fromkeys(CLASSES, per_class), seed, salt)
+    rng = np.random.default_rng([salt, seed, 2])
+    tactile, vision = [], []
+    rig.connect()
+    try:
+        background = trial_background(perception, rig, (points[0].x, points[0].y), 0.0)
+        for p in points:
+            touch = press(rig, p.x, p.y, float(rng.uniform(0.0, math.pi / 4)))
+            tactile.append(
+                perception.embed_tactile(touch.tactile.image, touch.tactile.mm_per_px, background)
+            )
+            camera = look_at(rig, p.x, p.y)
+            vision.append(perception.embed_camera(camera.image, camera.mm_per_px))
+    finally:
+        rig.disconnect()
+    return np.stack(tactile), np.stack(vision), [p.label for p in points]
+
+
+def knn_accuracy(
+    queries: F32, query_labels: list[str], canon: F32, canon_labels: list[str]
+) -> dict[str, float]:
+    nearest = np.argsort(-(queries @ canon.T), axis=1)[:, :PAIRING_K]
+    labels = np.asarray(canon_labels)
+    truth = np.asarray(query_labels)
+    predicted = []
+    for row in nearest:
+        values, counts = np.unique(labels[row], return_counts=True)
+        predicted.append(values[np.argmax(counts)])
+    hits = np.asarray(predicted) == truth
+    out = {c: 100.0 * float(hits[truth == c].mean()) for c in CLASSES}
+    out["overall"] = 100.0 * float(hits.mean())
+    return out
+
+
+def pairings(perception: Perception, seed: int) -> dict[str, dict[str, float]]:
+    canon_t, canon_v, canon_l = embedded_points(
+        perception, seed + TEST_SCENES, PAIRING_CANONICAL, CANONICAL_SALT
+    )
+    tests = [
+        embedded_points(perception, seed + i, PAIRING_QUERIES, QUERY_SALT)
+        for i in range(TEST_SCENES)
+    ]
+    query_t = np.concatenate([t for t, _, _ in tests])
+    query_v = np.concatenate([v for _, v, _ in tests])
+    query_l = [label for _, _, labels in tests for label in labels]
+    out = {}
+    for q_name, q in (("tactile", query_t), ("vision", query_v)):
+        for c_name, c in (("tactile", canon_t), ("vision", canon_v)):
+            out[f"{q_name} -> {c_name}"] = knn_accuracy(q, query_l, c, canon_l)
+    return out
+
+
+def _cells(row: dict[str, float]) -> str:
+    return "  ".join(f"{name} {row[name]:5.1f}" for name in ("overall", *CLASSES))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--registry", type=Path, required=True)
+    parser.add_argument("--version", default="latest")
+    parser.add_argument("--seeds", type=int, default=5, help="ssvtp eval --seed 0 .. N-1")
+    parser.add_argument("--pairings", action="store_true", help="the k-NN of every pairing")
+    args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error("--seeds must be >= 1")
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        perception = Perception.from_registry(args.registry, args.version, Path(tmp))
+        rows = []
+        for k in range(args.seeds):
+            seed = eval_seed(k)
+            row = table_iv(perception, seed)
+            rows.append(row)
+            print(f"--seed {k} (towels {seed}): {_cells(row)}", flush=True)
+            if args.pairings:
+                for name, cells in pairings(perception, seed).items():
+                    print(f"    k-NN {name:19s} {_cells(cells)}", flush=True)
+    for stat, fn in (("mean", statistics.fmean), ("sd", statistics.pstdev)):
+        summary = {name: fn([r[name] for r in rows]) for name in rows[0]}
+        print(f"{stat:>4s} over {len(rows)} seeds: {_cells(summary)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
