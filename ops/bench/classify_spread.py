@@ -11,7 +11,13 @@ canonical scene (no augmentation) queried by 18 points a class on each test scen
 pairings of the modalities: whether the embedding tells corners from edges at all, within a
 modality as well as across (the protocol's is tactile queries against vision canonicals).
 
+``--probe`` asks where a corner is told from an edge, if anywhere: a logistic regression,
+corner against edge, on each encoder's pooled trunk features and on its embedding, fitted on 24
+points a class on each of the towels scenes of ``--seed 0`` (three scenes) and scored on those
+of ``--seed 1`` (two other scenes). Chance is 50 %.
+
 Usage: .venv/bin/python ops/bench/classify_spread.py --registry DATA/checkpoints [--seeds 5]
+           [--pairings] [--probe]
 """
 
 from __future__ import annotations
@@ -44,6 +50,10 @@ TEST_SCENES = 2  # ssvtp eval's classification_scenes
 PAIRING_CANONICAL = 20
 PAIRING_QUERIES = 18
 PAIRING_K = 5
+PROBE_PER_CLASS = 24
+PROBE_STEPS = 3000
+PROBE_L2 = 1e-2
+PROBE_COLUMNS = ("tactile trunk", "tactile embedding", "vision trunk", "vision embedding")
 
 
 def eval_seed(k: int) -> int:
@@ -115,6 +125,67 @@ def pairings(perception: Perception, seed: int) -> dict[str, dict[str, float]]:
     return out
 
 
+def probe_features(perception: Perception, seed: int) -> tuple[dict[str, F32], F32]:
+    """Pooled trunk features and embeddings, tactile and vision, of corner and edge points on
+    one towels scene; labels 1 for a corner."""
+    rig = make_scene_rig("towels", seed)
+    points = labelled_points(
+        rig, {"corner": PROBE_PER_CLASS, "edge": PROBE_PER_CLASS}, seed, QUERY_SALT
+    )
+    rng = np.random.default_rng([QUERY_SALT, seed, 3])
+    columns: dict[str, list[F32]] = {name: [] for name in PROBE_COLUMNS}
+    nets = perception.checkpoint
+    rig.connect()
+    try:
+        background = trial_background(perception, rig, (points[0].x, points[0].y), 0.0)
+        for p in points:
+            touch = press(rig, p.x, p.y, float(rng.uniform(0.0, math.pi / 4)))
+            tactile = perception.tactile_view(
+                touch.tactile.image, touch.tactile.mm_per_px, background=background
+            )
+            camera = look_at(rig, p.x, p.y)
+            vision = perception.vision_view(camera.image, camera.mm_per_px)
+            with torch.inference_mode():
+                t_emb, t_pool = nets.tactile(perception._tactile_tensor([tactile]), pooled=True)
+                v_emb, v_pool = nets.vision(perception._vision_tensor([vision]), pooled=True)
+            for name, value in zip(PROBE_COLUMNS, (t_pool, t_emb, v_pool, v_emb), strict=True):
+                columns[name].append(value[0].numpy())
+    finally:
+        rig.disconnect()
+    labels = np.asarray([p.label == "corner" for p in points], np.float32)
+    return {name: np.stack(rows) for name, rows in columns.items()}, labels
+
+
+def logistic_accuracy(train: F32, train_y: F32, test: F32, test_y: F32) -> tuple[float, float]:
+    """Held-out and training accuracy (%) of an L2-regularised logistic regression fitted by
+    gradient descent on standardised features."""
+    mean, std = train.mean(0), train.std(0) + 1e-6
+    x, xt = (train - mean) / std, (test - mean) / std
+    w, b = np.zeros(x.shape[1]), 0.0
+    for _ in range(PROBE_STEPS):
+        z = 1.0 / (1.0 + np.exp(-(x @ w + b)))
+        w -= 0.1 * (x.T @ (z - train_y) / len(train_y) + PROBE_L2 * w)
+        b -= 0.1 * float((z - train_y).mean())
+    held = float(((xt @ w + b > 0) == (test_y > 0.5)).mean())
+    fit = float(((x @ w + b > 0) == (train_y > 0.5)).mean())
+    return 100.0 * held, 100.0 * fit
+
+
+def probe(perception: Perception) -> dict[str, tuple[float, float]]:
+    fit = [probe_features(perception, eval_seed(0) + i) for i in range(TEST_SCENES + 1)]
+    held = [probe_features(perception, eval_seed(1) + i) for i in range(TEST_SCENES)]
+    fit_y, held_y = np.concatenate([y for _, y in fit]), np.concatenate([y for _, y in held])
+    out = {}
+    for name in PROBE_COLUMNS:
+        out[name] = logistic_accuracy(
+            np.concatenate([f[name] for f, _ in fit]),
+            fit_y,
+            np.concatenate([f[name] for f, _ in held]),
+            held_y,
+        )
+    return out
+
+
 def _cells(row: dict[str, float]) -> str:
     return "  ".join(f"{name} {row[name]:5.1f}" for name in ("overall", *CLASSES))
 
@@ -125,6 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--version", default="latest")
     parser.add_argument("--seeds", type=int, default=5, help="ssvtp eval --seed 0 .. N-1")
     parser.add_argument("--pairings", action="store_true", help="the k-NN of every pairing")
+    parser.add_argument("--probe", action="store_true", help="corner-vs-edge linear probes")
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error("--seeds must be >= 1")
@@ -140,6 +212,11 @@ def main(argv: list[str] | None = None) -> int:
             if args.pairings:
                 for name, cells in pairings(perception, seed).items():
                     print(f"    k-NN {name:19s} {_cells(cells)}", flush=True)
+        if args.probe:
+            for name, (held, fit) in probe(perception).items():
+                print(
+                    f"probe, corner against edge, {name}: {held:.1f} % held out ({fit:.1f} % fit)"
+                )
     for stat, fn in (("mean", statistics.fmean), ("sd", statistics.pstdev)):
         summary = {name: fn([r[name] for r in rows]) for name in rows[0]}
         print(f"{stat:>4s} over {len(rows)} seeds: {_cells(summary)}")
