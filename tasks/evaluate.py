@@ -278,6 +278,12 @@ def methods_for(cell: Cell, calibrated: bool, has_rotation: bool = True) -> list
     return methods
 
 
+def passive_seed(seed: int) -> int:
+    """The first scene seed of the passive tasks under ``--seed``: Table IV's towels scenes
+    from here, the localisation's from here + 10 (the cells' scenes start at + 0)."""
+    return EVAL_SEED_BASE + seed * 100 + 50
+
+
 def run_evaluation(
     perception: Perception,
     out_dir: Path,
@@ -302,14 +308,14 @@ def run_evaluation(
                     rig_factory, progress,
                 )
             )  # fmt: skip
-    passive_seed = EVAL_SEED_BASE + options.seed * 100 + 50
+    first_passive = passive_seed(options.seed)
     progress("table IV: towel classification")
     classification = evaluate_classification(
         perception,
         rig_factory,
         n_queries=options.classification_queries,
         scenes=options.classification_scenes,
-        seed=passive_seed,
+        seed=first_passive,
         out_dir=out_dir / "figures" if options.figures else None,
     )
     progress("contact localisation")
@@ -317,7 +323,7 @@ def run_evaluation(
         perception,
         rig_factory,
         n_queries=options.localization_queries,
-        seed=passive_seed + 10,
+        seed=first_passive + 10,
         out_dir=out_dir / "figures",
         figures_per_scene=1,
         method=options.localization_patches,

@@ -1,7 +1,7 @@
 """How much Table IV (towel classification) moves with its scenes, and what the embedding holds.
 
 Table IV as ``ssvtp eval --seed k`` runs it (``tasks.classify.evaluate_classification`` on the
-towels scenes at ``EVAL_SEED_BASE + 100 k + 50``: two test scenes, one canonical scene, 108
+towels scenes from ``tasks.evaluate.passive_seed(k)``: two test scenes, one canonical scene, 108
 queries), for k = 0 .. ``--seeds`` - 1, one line a seed and the mean and spread of each class.
 The classifier stands on 4 canonical camera images a class from one scene, so one seed says
 little: compare checkpoints by the mean.
@@ -40,9 +40,10 @@ from tasks.classify import (
     evaluate_classification,
     labelled_points,
 )
+from tasks.evaluate import passive_seed
 from tasks.motion import look_at
 from tasks.perception import Perception, trial_background
-from tasks.scene import EVAL_SEED_BASE, make_scene_rig
+from tasks.scene import make_scene_rig
 from tasks.touch import press
 
 F32 = npt.NDArray[np.float32]
@@ -50,15 +51,11 @@ TEST_SCENES = 2  # ssvtp eval's classification_scenes
 PAIRING_CANONICAL = 20
 PAIRING_QUERIES = 18
 PAIRING_K = 5
+PAIRING_STREAM, PROBE_STREAM = 2, 3  # the presses' yaw streams (the figures in BENCHMARKS.md)
 PROBE_PER_CLASS = 24
 PROBE_STEPS = 3000
 PROBE_L2 = 1e-2
 PROBE_COLUMNS = ("tactile trunk", "tactile embedding", "vision trunk", "vision embedding")
-
-
-def eval_seed(k: int) -> int:
-    """The towels scenes' first seed under ``ssvtp eval --seed k`` (tasks.evaluate)."""
-    return EVAL_SEED_BASE + 100 * k + 50
 
 
 def table_iv(perception: Perception, seed: int) -> dict[str, float]:
@@ -68,71 +65,15 @@ def table_iv(perception: Perception, seed: int) -> dict[str, float]:
     return row
 
 
-def embedded_points(
-    perception: Perception, seed: int, per_class: int, salt: int
-) -> tuple[F32, F32, list[str]]:
-    """Tactile and vision embeddings of ``per_class`` labelled points a class on a scene."""
+def point_features(
+    perception: Perception, seed: int, counts: dict[str, int], salt: int, stream: int
+) -> tuple[dict[str, F32], list[str]]:
+    """For ``counts[label]`` labelled points a class on one towels scene (pressed at a yaw drawn
+    from ``default_rng([salt, seed, stream])``): each encoder's pooled trunk features and
+    embedding (``PROBE_COLUMNS``), and the points' labels."""
     rig = make_scene_rig("towels", seed)
-    points = labelled_points(rig, dict.fromkeys(CLASSES, per_class), seed, salt)
-    rng = np.random.default_rng([salt, seed, 2])
-    tactile, vision = [], []
-    rig.connect()
-    try:
-        background = trial_background(perception, rig, (points[0].x, points[0].y), 0.0)
-        for p in points:
-            touch = press(rig, p.x, p.y, float(rng.uniform(0.0, math.pi / 4)))
-            tactile.append(
-                perception.embed_tactile(touch.tactile.image, touch.tactile.mm_per_px, background)
-            )
-            camera = look_at(rig, p.x, p.y)
-            vision.append(perception.embed_camera(camera.image, camera.mm_per_px))
-    finally:
-        rig.disconnect()
-    return np.stack(tactile), np.stack(vision), [p.label for p in points]
-
-
-def knn_accuracy(
-    queries: F32, query_labels: list[str], canon: F32, canon_labels: list[str]
-) -> dict[str, float]:
-    nearest = np.argsort(-(queries @ canon.T), axis=1)[:, :PAIRING_K]
-    labels = np.asarray(canon_labels)
-    truth = np.asarray(query_labels)
-    predicted = []
-    for row in nearest:
-        values, counts = np.unique(labels[row], return_counts=True)
-        predicted.append(values[np.argmax(counts)])
-    hits = np.asarray(predicted) == truth
-    out = {c: 100.0 * float(hits[truth == c].mean()) for c in CLASSES}
-    out["overall"] = 100.0 * float(hits.mean())
-    return out
-
-
-def pairings(perception: Perception, seed: int) -> dict[str, dict[str, float]]:
-    canon_t, canon_v, canon_l = embedded_points(
-        perception, seed + TEST_SCENES, PAIRING_CANONICAL, CANONICAL_SALT
-    )
-    tests = [
-        embedded_points(perception, seed + i, PAIRING_QUERIES, QUERY_SALT)
-        for i in range(TEST_SCENES)
-    ]
-    query_t = np.concatenate([t for t, _, _ in tests])
-    query_v = np.concatenate([v for _, v, _ in tests])
-    query_l = [label for _, _, labels in tests for label in labels]
-    out = {}
-    for q_name, q in (("tactile", query_t), ("vision", query_v)):
-        for c_name, c in (("tactile", canon_t), ("vision", canon_v)):
-            out[f"{q_name} -> {c_name}"] = knn_accuracy(q, query_l, c, canon_l)
-    return out
-
-
-def probe_features(perception: Perception, seed: int) -> tuple[dict[str, F32], F32]:
-    """Pooled trunk features and embeddings, tactile and vision, of corner and edge points on
-    one towels scene; labels 1 for a corner."""
-    rig = make_scene_rig("towels", seed)
-    points = labelled_points(
-        rig, {"corner": PROBE_PER_CLASS, "edge": PROBE_PER_CLASS}, seed, QUERY_SALT
-    )
-    rng = np.random.default_rng([QUERY_SALT, seed, 3])
+    points = labelled_points(rig, counts, seed, salt)
+    rng = np.random.default_rng([salt, seed, stream])
     columns: dict[str, list[F32]] = {name: [] for name in PROBE_COLUMNS}
     nets = perception.checkpoint
     rig.connect()
@@ -152,8 +93,50 @@ def probe_features(perception: Perception, seed: int) -> tuple[dict[str, F32], F
                 columns[name].append(value[0].numpy())
     finally:
         rig.disconnect()
-    labels = np.asarray([p.label == "corner" for p in points], np.float32)
-    return {name: np.stack(rows) for name, rows in columns.items()}, labels
+    return {name: np.stack(rows) for name, rows in columns.items()}, [p.label for p in points]
+
+
+def knn_accuracy(
+    queries: F32, query_labels: list[str], canon: F32, canon_labels: list[str]
+) -> dict[str, float]:
+    nearest = np.argsort(-(queries @ canon.T), axis=1)[:, :PAIRING_K]
+    labels = np.asarray(canon_labels)
+    truth = np.asarray(query_labels)
+    predicted = []
+    for row in nearest:
+        values, counts = np.unique(labels[row], return_counts=True)
+        predicted.append(values[np.argmax(counts)])
+    hits = np.asarray(predicted) == truth
+    out = {c: 100.0 * float(hits[truth == c].mean()) for c in CLASSES}
+    out["overall"] = 100.0 * float(hits.mean())
+    return out
+
+
+def pairings(perception: Perception, seed: int) -> dict[str, dict[str, float]]:
+    def embeddings(scene: int, per_class: int, salt: int) -> tuple[F32, F32, list[str]]:
+        columns, labels = point_features(
+            perception, scene, dict.fromkeys(CLASSES, per_class), salt, PAIRING_STREAM
+        )
+        return columns["tactile embedding"], columns["vision embedding"], labels
+
+    canon_t, canon_v, canon_l = embeddings(seed + TEST_SCENES, PAIRING_CANONICAL, CANONICAL_SALT)
+    tests = [embeddings(seed + i, PAIRING_QUERIES, QUERY_SALT) for i in range(TEST_SCENES)]
+    query_t = np.concatenate([t for t, _, _ in tests])
+    query_v = np.concatenate([v for _, v, _ in tests])
+    query_l = [label for _, _, labels in tests for label in labels]
+    out = {}
+    for q_name, q in (("tactile", query_t), ("vision", query_v)):
+        for c_name, c in (("tactile", canon_t), ("vision", canon_v)):
+            out[f"{q_name} -> {c_name}"] = knn_accuracy(q, query_l, c, canon_l)
+    return out
+
+
+def probe_features(perception: Perception, seed: int) -> tuple[dict[str, F32], F32]:
+    """:func:`point_features` of corner and edge points on one towels scene; labels 1 for a
+    corner."""
+    counts = {"corner": PROBE_PER_CLASS, "edge": PROBE_PER_CLASS}
+    columns, labels = point_features(perception, seed, counts, QUERY_SALT, PROBE_STREAM)
+    return columns, np.asarray([label == "corner" for label in labels], np.float32)
 
 
 def logistic_accuracy(train: F32, train_y: F32, test: F32, test_y: F32) -> tuple[float, float]:
@@ -172,8 +155,8 @@ def logistic_accuracy(train: F32, train_y: F32, test: F32, test_y: F32) -> tuple
 
 
 def probe(perception: Perception) -> dict[str, tuple[float, float]]:
-    fit = [probe_features(perception, eval_seed(0) + i) for i in range(TEST_SCENES + 1)]
-    held = [probe_features(perception, eval_seed(1) + i) for i in range(TEST_SCENES)]
+    fit = [probe_features(perception, passive_seed(0) + i) for i in range(TEST_SCENES + 1)]
+    held = [probe_features(perception, passive_seed(1) + i) for i in range(TEST_SCENES)]
     fit_y, held_y = np.concatenate([y for _, y in fit]), np.concatenate([y for _, y in held])
     out = {}
     for name in PROBE_COLUMNS:
@@ -205,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         perception = Perception.from_registry(args.registry, args.version, Path(tmp))
         rows = []
         for k in range(args.seeds):
-            seed = eval_seed(k)
+            seed = passive_seed(k)
             row = table_iv(perception, seed)
             rows.append(row)
             print(f"--seed {k} (towels {seed}): {_cells(row)}", flush=True)
