@@ -210,11 +210,16 @@ def draw_params(
 
 
 def self_view_params(
-    rng: np.random.Generator, config: AugmentConfig, crop: tuple[float, float]
+    rng: np.random.Generator,
+    config: AugmentConfig,
+    crop: tuple[float, float],
+    modality: str = "tactile",
 ) -> Params:
-    """The second tactile view's parameters (the within-modality term): its own rotation, flip
-    and colour jitter, and a square crop whose side is a fraction drawn from ``crop`` of the
-    field, centred anywhere that keeps it inside the field (before the turn)."""
+    """A second view's parameters (the within-modality term of ``modality``): its own rotation,
+    flip and colour jitter (that modality's), and a square crop whose side is a fraction drawn
+    from ``crop`` of the field, centred anywhere that keeps it inside the field (before the
+    turn)."""
+    jitter = config.vision_jitter if modality == "vision" else config.tactile_jitter_ranges()
     side = rng.uniform(*crop)
     reach = (1.0 - side) * config.field_mm / 2.0
     return {
@@ -222,7 +227,7 @@ def self_view_params(
         "flip": torch.tensor(bool(rng.random() < config.hflip_p)),
         "shift": torch.from_numpy(rng.uniform(-reach, reach, 2).astype(np.float32)),
         "field_mm": torch.tensor(side * config.field_mm, dtype=torch.float32),
-        "color": torch.from_numpy(_jitter_factors(rng, config.tactile_jitter_ranges())),
+        "color": torch.from_numpy(_jitter_factors(rng, jitter)),
         "order": torch.from_numpy(rng.permutation(4)),
     }
 
@@ -591,9 +596,9 @@ def apply_numpy(
 
 
 def self_view_size(config: AugmentConfig) -> int:
-    """The second tactile view's side in pixels: two thirds of the output's, so a crop of half
-    to four fifths of the field keeps about the first view's scale (0.75-1.2x) instead of being
-    blown up, and costs the encoder under half a view."""
+    """A second view's side in pixels: two thirds of the output's, so a crop of half to four
+    fifths of the field keeps about the first view's scale (0.75-1.2x) instead of being blown
+    up, and costs the encoder under half a view."""
     return max(16, round(config.size * 2 / 3))
 
 
@@ -602,20 +607,32 @@ def tactile_self_view(
 ) -> torch.Tensor:
     """One prescaled tactile image -> the second view of :func:`self_view_params`: float32
     (3, s, s) in [0, 1], s = :func:`self_view_size`."""
+    touch = _second_view(tactile, tactile_mm_per_px, params, config, config.tactile_border)
+    return torch.from_numpy(np.ascontiguousarray(touch.transpose(2, 0, 1)))
+
+
+def vision_self_view(
+    camera: U8, camera_mm_per_px: float, params: Params, config: AugmentConfig
+) -> torch.Tensor:
+    """One prescaled camera image -> its second view (``modality="vision"`` parameters):
+    float32 (1, s, s) in [0, 1], grayscale as the first view (the contract's, whatever
+    ``vision_channels`` says), s = :func:`self_view_size`. The crop lies inside the central
+    ``field_mm`` square (the first view's, less any vision offset), so no border shows at any
+    angle."""
+    vision = _second_view(camera, camera_mm_per_px, params, config, 0)
+    return torch.from_numpy(np.ascontiguousarray(vision)).unsqueeze(0)
+
+
+def _second_view(
+    image: U8, mm_per_px: float, params: Params, config: AugmentConfig, border: int
+) -> F32:
     p = {k: v.numpy() for k, v in params.items()}
     cropped = replace(config, field_mm=float(p["field_mm"]), size=self_view_size(config))
-    touch_u8 = _warp_numpy(
-        tactile,
-        tactile_mm_per_px,
-        float(p["angle"]),
-        p["shift"],
-        bool(p["flip"]),
-        cropped,
-        config.tactile_border,
+    warped = _warp_numpy(
+        image, mm_per_px, float(p["angle"]), p["shift"], bool(p["flip"]), cropped, border
     )
-    touch = touch_u8.astype(np.float32) * np.float32(1.0 / 255.0)
-    touch = _jitter_numpy(touch, p["color"], p["order"])
-    return torch.from_numpy(np.ascontiguousarray(touch.transpose(2, 0, 1)))
+    out = warped.astype(np.float32) * np.float32(1.0 / 255.0)
+    return _jitter_numpy(out, p["color"], p["order"])
 
 
 def stack_params(items: list[Params]) -> Params:

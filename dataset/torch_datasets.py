@@ -31,6 +31,7 @@ from dataset.augment import (
     prescale,
     self_view_params,
     tactile_self_view,
+    vision_self_view,
 )
 from dataset.reader import ShardReader
 
@@ -106,8 +107,9 @@ class ContrastivePairs(_PairDataset):
 
     ``self_crop`` set: each item also carries ``tactile_2``, a second view of the same tactile
     image (:func:`dataset.augment.self_view_params`: a crop of that range of the field, its own
-    turn and jitter) for a within-modality loss term; its draws come from their own generator,
-    so the pair itself is the same with or without it. CPU augmentation only.
+    turn and jitter) for a within-modality loss term; ``vision_self_crop`` likewise
+    ``vision_2``, of the camera image. Their draws come from generators of their own, so the
+    pair itself is the same with or without them. CPU augmentation only.
     """
 
     def __init__(
@@ -119,23 +121,31 @@ class ContrastivePairs(_PairDataset):
         seed: int = 0,
         augment: str = "cpu",
         self_crop: tuple[float, float] | None = None,
+        vision_self_crop: tuple[float, float] | None = None,
     ) -> None:
         super().__init__(reader, indices, config=config, seed=seed, augment=augment)
-        if self_crop is not None and augment != "cpu":
-            raise ValueError("a second tactile view (self_crop) needs augment='cpu'")
+        if (self_crop is not None or vision_self_crop is not None) and augment != "cpu":
+            raise ValueError("a second view (self_crop, vision_self_crop) needs augment='cpu'")
         self.self_crop = self_crop
+        self.vision_self_crop = vision_self_crop
 
     def __getitem__(self, position: int) -> Item:
-        if self.self_crop is None:
+        if self.self_crop is None and self.vision_self_crop is None:
             return super().__getitem__(position)
         camera, tactile, params = self._raw(position)
         vision, touch = apply_numpy(camera, tactile, params, self.config)
         index = int(params["index"])
-        rng = np.random.default_rng([self.seed, self.epoch, index, 1])
-        second = self_view_params(rng, self.config, self.self_crop)
-        tactile_mm = float(params["tactile_mm_per_px"])
         item = self._item(vision, touch, params)
-        item["tactile_2"] = tactile_self_view(tactile, tactile_mm, second, self.config)
+        if self.self_crop is not None:
+            rng = np.random.default_rng([self.seed, self.epoch, index, 1])
+            second = self_view_params(rng, self.config, self.self_crop)
+            tactile_mm = float(params["tactile_mm_per_px"])
+            item["tactile_2"] = tactile_self_view(tactile, tactile_mm, second, self.config)
+        if self.vision_self_crop is not None:
+            rng = np.random.default_rng([self.seed, self.epoch, index, 2])
+            second = self_view_params(rng, self.config, self.vision_self_crop, "vision")
+            camera_mm = float(params["camera_mm_per_px"])
+            item["vision_2"] = vision_self_view(camera, camera_mm, second, self.config)
         return item
 
 

@@ -120,7 +120,15 @@ class AugmentationConfig(BaseModel):
         "lies there (a knot's ring on its thread), not where in the view it lies",
     )
 
-    @field_validator("tactile_self_crop")
+    vision_self_crop: tuple[float, float] = Field(
+        (0.5, 0.8),
+        strict=False,
+        description="with [training.loss] vision_self_weight: the side of the second vision "
+        "view, a square crop of the first view's field of the camera patch turned, shifted "
+        "and flipped anew, as tactile_self_crop draws it for the gel",
+    )
+
+    @field_validator("tactile_self_crop", "vision_self_crop")
     @classmethod
     def _crop_range(cls, value: tuple[float, float]) -> tuple[float, float]:
         low, high = value
@@ -171,11 +179,43 @@ class LossConfig(BaseModel):
         "the head is trained and resumed, never published",
     )
 
+    vision_self_weight: float = Field(
+        0.0,
+        ge=0.0,
+        le=10.0,
+        description="the camera's mirror of tactile_self_weight: symmetric InfoNCE between each "
+        "vision view and a second view of its camera patch ([training.augment] "
+        "vision_self_crop), so the camera encoder is asked to tell the batch's patches apart by "
+        "their shape (a towel's corner against its edge) even where the gel does not make it "
+        "needed; 0: none. Costs a second vision view a sample (training only)",
+    )
+    vision_self_head: int = Field(
+        0,
+        ge=0,
+        le=2048,
+        description="with vision_self_weight: 0 puts the camera's term on the shared embedding; "
+        "n > 0 on a projection head of its own from the vision trunk's pooled features, as "
+        "tactile_self_head does for the gel",
+    )
+
     @model_validator(mode="after")
     def _self_head_needs_the_term(self) -> LossConfig:
-        if self.tactile_self_head and not self.tactile_self_weight:
-            raise ValueError("tactile_self_head needs tactile_self_weight > 0 (the term it serves)")
+        for modality in ("tactile", "vision"):
+            if getattr(self, f"{modality}_self_head") and not getattr(
+                self, f"{modality}_self_weight"
+            ):
+                raise ValueError(
+                    f"{modality}_self_head needs {modality}_self_weight > 0 (the term it serves)"
+                )
         return self
+
+    def self_weight(self, modality: str) -> float:
+        """The within-modality term's weight for ``vision`` or ``tactile``."""
+        return float(getattr(self, f"{modality}_self_weight"))
+
+    def self_head(self, modality: str) -> int:
+        """The width of that term's own projection head; 0: on the shared embedding."""
+        return int(getattr(self, f"{modality}_self_head"))
 
 
 class OptimConfig(BaseModel):

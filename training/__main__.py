@@ -97,6 +97,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 seed,
                 delay_s=args.delay,
                 second_view=config.loss.tactile_self_weight > 0,
+                vision_second_view=config.loss.vision_self_weight > 0,
             ),
             pairs_val=SyntheticPairs(args.n_val, size, seed + 1),
             rotation_train=SyntheticRotations(args.n_train, bins, size, seed, delay_s=args.delay),

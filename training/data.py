@@ -64,8 +64,9 @@ class ContractView(Dataset[Item]):
     def __getitem__(self, position: int) -> Item:
         item = self.inner[position]
         out: Item = {"vision": item["vision"], "tactile": item["tactile"]}
-        if "tactile_2" in item:
-            out["tactile_2"] = item["tactile_2"]
+        for second in ("tactile_2", "vision_2"):
+            if second in item:
+                out[second] = item[second]
         if self.with_label:
             out["label"] = item["label"].to(torch.int64)
         return out
@@ -169,10 +170,18 @@ def build_training_data(
         indices: Sequence[int],
         aug: AugmentConfig,
         positions: Sequence[tuple[float, float]] | None = None,
-        self_crop: tuple[float, float] | None = None,
+        self_crops: tuple[tuple[float, float] | None, tuple[float, float] | None] = (None, None),
     ) -> ContractView:
         rounds = [reader.refs[i].round for i in indices]
-        inner = ContrastivePairs(reader, indices, config=aug, seed=seed, self_crop=self_crop)
+        tactile_crop, vision_crop = self_crops
+        inner = ContrastivePairs(
+            reader,
+            indices,
+            config=aug,
+            seed=seed,
+            self_crop=tactile_crop,
+            vision_self_crop=vision_crop,
+        )
         return ContractView(inner, False, rounds, positions)
 
     def rotations(indices: Sequence[int], aug: AugmentConfig) -> ContractView:
@@ -186,7 +195,10 @@ def build_training_data(
             train,
             fit,
             tactile_positions(reader, train) if clustered else None,
-            config.augment.tactile_self_crop if config.loss.tactile_self_weight > 0 else None,
+            (
+                config.augment.tactile_self_crop if config.loss.tactile_self_weight > 0 else None,
+                config.augment.vision_self_crop if config.loss.vision_self_weight > 0 else None,
+            ),
         ),
         pairs_val=pairs(val, held),
         rotation_train=rotations(train, fit) if with_rotation else None,

@@ -13,6 +13,8 @@ Images (S = the configured input side, 128 by default):
 - ``tactile_2`` (optional, contrastive only): float32 (3, s, s), a second view of the same
   tactile image, any square side, for the within-modality term (``[training.loss]
   tactile_self_weight``).
+- ``vision_2`` (optional, contrastive only): float32 (1, s, s), the same for the camera's image
+  (``vision_self_weight``).
 - ``label`` (rotation only): int64 scalar, the bin of the rotation applied to the tactile image
   relative to the vision image, computed with :func:`schemas.training.angle_to_bin` (bin k is
   centred on k * 360/N_b degrees, counter-clockwise positive as torchvision's ``rotate``).
@@ -35,6 +37,7 @@ class PairSample(TypedDict):
     vision: torch.Tensor  # (1, S, S) float32 in [0, 1]
     tactile: torch.Tensor  # (3, S, S) float32 in [0, 1]
     tactile_2: NotRequired[torch.Tensor]  # (3, s, s) float32 in [0, 1]: the self term's view
+    vision_2: NotRequired[torch.Tensor]  # (1, s, s) float32 in [0, 1]: the camera's self term
     sample_id: NotRequired[str]
 
 
@@ -48,7 +51,8 @@ class RotationSample(TypedDict):
 class PairBatch(TypedDict):
     vision: torch.Tensor  # (B, 1, S, S)
     tactile: torch.Tensor  # (B, 3, S, S)
-    tactile_2: NotRequired[torch.Tensor]  # (B, 3, S, S): a second view, the within-modality term
+    tactile_2: NotRequired[torch.Tensor]  # (B, 3, s, s): a second view, the within-modality term
+    vision_2: NotRequired[torch.Tensor]  # (B, 1, s, s): the camera's second view
 
 
 class RotationBatch(TypedDict):
@@ -89,14 +93,19 @@ def check_pair_batch(batch: Any, size: int | None = None) -> PairBatch:
         )
     out: PairBatch = {"vision": vision, "tactile": tactile}
     if "tactile_2" in batch:
-        second = _check_image(batch, "tactile_2", 3, None)
-        if second.shape[0] != tactile.shape[0] or second.shape[2] != second.shape[3]:
-            raise BatchContractError(
-                f"batch['tactile_2'] must be (B, 3, s, s) with B = {tactile.shape[0]}, got "
-                f"{tuple(second.shape)}"
-            )
-        out["tactile_2"] = second
+        out["tactile_2"] = _check_second_view(batch, "tactile_2", 3, tactile.shape[0])
+    if "vision_2" in batch:
+        out["vision_2"] = _check_second_view(batch, "vision_2", 1, vision.shape[0])
     return out
+
+
+def _check_second_view(batch: Any, key: str, channels: int, n: int) -> torch.Tensor:
+    second = _check_image(batch, key, channels, None)
+    if second.shape[0] != n or second.shape[2] != second.shape[3]:
+        raise BatchContractError(
+            f"batch[{key!r}] must be (B, {channels}, s, s) with B = {n}, got {tuple(second.shape)}"
+        )
+    return second
 
 
 def check_rotation_batch(batch: Any, n_bins: int, size: int | None = None) -> RotationBatch:

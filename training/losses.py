@@ -8,6 +8,7 @@ within-modality term is added: the same InfoNCE between each tactile view and a 
 its image (SimCLR's), at the same scale: on the shared embedding, or with ``tactile_self_head``
 on a projection head of its own from the tactile trunk's pooled features (SimCLR's and SLIP's
 arrangement), which this module owns so that it is trained and resumed but never published.
+``vision_self_weight`` and ``vision_self_head`` are the same term for the camera's views.
 """
 
 from __future__ import annotations
@@ -33,24 +34,43 @@ def info_nce(
     return loss
 
 
+def _projection(features: int, width: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Linear(features, features), nn.ReLU(inplace=True), nn.Linear(features, width)
+    )
+
+
 class ContrastiveLoss(nn.Module):
     """The configured InfoNCE; ``log_scale`` is a parameter only when learnable."""
 
-    def __init__(self, config: LossConfig, tactile_features: int | None = None) -> None:
-        """``tactile_features``: the width of the tactile trunk's pooled features, which a
-        ``tactile_self_head`` maps from."""
+    def __init__(
+        self,
+        config: LossConfig,
+        tactile_features: int | None = None,
+        vision_features: int | None = None,
+    ) -> None:
+        """``tactile_features``, ``vision_features``: the widths of the trunks' pooled features,
+        which a ``tactile_self_head`` or ``vision_self_head`` maps from."""
         super().__init__()
         self.symmetric = config.kind == "symmetric"
         self.tactile_self_weight = config.tactile_self_weight
+        self.vision_self_weight = config.vision_self_weight
+        # the tactile head keeps its first name, so runs started before the vision term resume
         self.self_head: nn.Sequential | None = None
-        if config.tactile_self_head:
-            if tactile_features is None:
-                raise ValueError("a tactile_self_head needs the tactile trunk's feature width")
-            self.self_head = nn.Sequential(
-                nn.Linear(tactile_features, tactile_features),
-                nn.ReLU(inplace=True),
-                nn.Linear(tactile_features, config.tactile_self_head),
-            )
+        self.vision_self_head: nn.Sequential | None = None
+        for modality, features in (("tactile", tactile_features), ("vision", vision_features)):
+            width = config.self_head(modality)
+            if not width:
+                continue
+            if features is None:
+                raise ValueError(
+                    f"a {modality}_self_head needs the {modality} trunk's feature width"
+                )
+            head = _projection(features, width)
+            if modality == "tactile":
+                self.self_head = head
+            else:
+                self.vision_self_head = head
         self.max_log_scale = math.log(config.max_scale)
         log_scale = torch.tensor(math.log(1.0 / config.temperature))
         if config.learnable_temperature:
@@ -68,20 +88,27 @@ class ContrastiveLoss(nn.Module):
         tactile: torch.Tensor,
         tactile_2: torch.Tensor | None = None,
         features: tuple[torch.Tensor, torch.Tensor] | None = None,
+        vision_2: torch.Tensor | None = None,
+        vision_features: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
-        """The cross-modal InfoNCE, plus ``tactile_self_weight`` times the symmetric one between
-        the tactile views and their second views where these are given: ``tactile_2``, their
-        embeddings, on the shared embedding; ``features``, the trunk's pooled features of the
-        first views and of the second, with a ``self_head``, which projects them first."""
+        """The cross-modal InfoNCE, plus each modality's self weight times the symmetric one
+        between its views and their second views where these are given: ``tactile_2`` and
+        ``vision_2``, their embeddings, on the shared embedding; ``features`` (tactile) and
+        ``vision_features``, the trunk's pooled features of the first views and of the second,
+        with that modality's own head, which projects them first."""
         scale = self.scale()
         loss = info_nce(vision, tactile, scale, self.symmetric)
-        if self.tactile_self_weight == 0:
-            return loss
-        if self.self_head is None:
-            if tactile_2 is None:
-                return loss
-            return loss + self.tactile_self_weight * info_nce(tactile, tactile_2, scale, True)
-        if features is None:
-            return loss
-        first, second = (F.normalize(self.self_head(f.float()), dim=-1) for f in features)
-        return loss + self.tactile_self_weight * info_nce(first, second, scale, True)
+        terms = (
+            (self.tactile_self_weight, self.self_head, tactile, tactile_2, features),
+            (self.vision_self_weight, self.vision_self_head, vision, vision_2, vision_features),
+        )
+        for weight, head, first_views, second_views, pooled in terms:
+            if weight == 0:
+                continue
+            if head is None:
+                if second_views is not None:
+                    loss = loss + weight * info_nce(first_views, second_views, scale, True)
+            elif pooled is not None:
+                first, second = (F.normalize(head(f.float()), dim=-1) for f in pooled)
+                loss = loss + weight * info_nce(first, second, scale, True)
+        return loss

@@ -128,7 +128,8 @@ class SyntheticPairs(_Procedural[PairSample]):
     """Aligned (vision, tactile) pairs; ``rotate`` turns the tactile texture by a random angle
     per item (then only rotation-invariant features match, as with the paper's augmentation).
     ``second_view`` adds ``tactile_2``, as the tactile self term's training pairs carry: the
-    central 0.65 of the field, turned anew, at two thirds of the side."""
+    central 0.65 of the field, turned anew, at two thirds of the side; ``vision_second_view``
+    adds ``vision_2`` the same way, for the camera's self term."""
 
     def __init__(
         self,
@@ -138,10 +139,12 @@ class SyntheticPairs(_Procedural[PairSample]):
         rotate: bool = False,
         delay_s: float = 0.0,
         second_view: bool = False,
+        vision_second_view: bool = False,
     ) -> None:
         super().__init__(n, size, seed, delay_s)
         self.rotate = rotate
         self.second_view = second_view
+        self.vision_second_view = vision_second_view
 
     def __getitem__(self, index: int) -> PairSample:
         rng = self._rng(index)
@@ -153,6 +156,9 @@ class SyntheticPairs(_Procedural[PairSample]):
         if self.second_view:
             grid = pixel_grid(self.size * 2 // 3, float(rng.uniform(0, 2 * math.pi)), 0.65)
             item["tactile_2"] = self._tensor(tactile_image(texture.height(*grid)))
+        if self.vision_second_view:
+            grid = pixel_grid(self.size * 2 // 3, float(rng.uniform(0, 2 * math.pi)), 0.65)
+            item["vision_2"] = self._tensor(vision_image(texture.height(*grid))[None])
         return item
 
 

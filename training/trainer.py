@@ -215,33 +215,56 @@ class ContrastivePhase:
 
     def __post_init__(self) -> None:
         vision, tactile = build_encoders(self.config.encoder)
-        self.networks = {"vision": vision, "tactile": tactile}
-        self.own_self_head = self.config.loss.tactile_self_head > 0
-        if self.own_self_head:
-            tactile.trunk_and_head()  # refuses, at the start, a backbone without pooled features
-        self.extras = {"loss": ContrastiveLoss(self.config.loss, tactile.feature_width)}
+        encoders = {"vision": vision, "tactile": tactile}
+        self.networks = dict(encoders)
+        loss = self.config.loss
+        self.own_self_head = {m: loss.self_head(m) > 0 for m in encoders}
+        for modality, encoder in encoders.items():
+            if self.own_self_head[modality]:
+                encoder.trunk_and_head()  # refuses, now, a backbone without pooled features
+        self.extras = {"loss": ContrastiveLoss(loss, tactile.feature_width, vision.feature_width)}
 
     def loss(self, batch: Any, wrapped: Mapping[str, nn.Module], ctx: DistContext) -> torch.Tensor:
         pair = check_pair_batch(batch, self.config.encoder.input_size)
-        v = wrapped["vision"](pair["vision"].to(ctx.device, non_blocking=True))
-        second = pair.get("tactile_2")  # smaller than the first view: appended by the encoder
-        pooled = second is not None and self.own_self_head
-        out = wrapped["tactile"](
-            pair["tactile"].to(ctx.device, non_blocking=True),
+        v, v2, v_pooled = self._embed("vision", pair["vision"], pair.get("vision_2"), wrapped, ctx)
+        t, t2, t_pooled = self._embed(
+            "tactile", pair["tactile"], pair.get("tactile_2"), wrapped, ctx
+        )
+        loss: torch.Tensor = self.extras["loss"](
+            v, t, t2, t_pooled, vision_2=v2, vision_features=v_pooled
+        )
+        return loss
+
+    def _embed(
+        self,
+        modality: str,
+        views: torch.Tensor,
+        second: torch.Tensor | None,
+        wrapped: Mapping[str, nn.Module],
+        ctx: DistContext,
+    ) -> tuple[torch.Tensor, torch.Tensor | None, tuple[torch.Tensor, torch.Tensor] | None]:
+        """One modality's embeddings gathered from every rank (the loss is the global batch's,
+        as on one GPU), with its second views' embeddings, or the pooled features of both
+        views where that modality's self term has a head of its own."""
+        pooled = second is not None and self.own_self_head[modality]
+        # the second views are smaller than the first: appended by the encoder, one forward call
+        out = wrapped[modality](
+            views.to(ctx.device, non_blocking=True),
             None if second is None else second.to(ctx.device, non_blocking=True),
             pooled=pooled,
         )
-        t, f = out if pooled else (out, None)
-        n = len(v)
-        # negatives from every rank: the loss is the one of the global batch, as on one GPU
-        t2 = gather_with_grad(t[n:], ctx) if second is not None and f is None else None
-        features = None
-        if f is not None:  # the self term on its own head, from the pooled features
-            features = (gather_with_grad(f[:n], ctx), gather_with_grad(f[n:], ctx))
-        loss: torch.Tensor = self.extras["loss"](
-            gather_with_grad(v, ctx), gather_with_grad(t[:n], ctx), t2, features
-        )
-        return loss
+        embedded, features = out if pooled else (out, None)
+        n = len(views)
+        first = gather_with_grad(embedded[:n], ctx)
+        if features is not None:
+            return (
+                first,
+                None,
+                (gather_with_grad(features[:n], ctx), gather_with_grad(features[n:], ctx)),
+            )
+        if second is not None:
+            return first, gather_with_grad(embedded[n:], ctx), None
+        return first, None, None
 
     @torch.no_grad()
     def validate(self, dataset: Dataset[Any], ctx: DistContext) -> dict[str, float]:

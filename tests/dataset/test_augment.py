@@ -33,6 +33,7 @@ from dataset.augment import (
     tactile_self_view,
     to_float_nchw,
     view,
+    vision_self_view,
 )
 from dataset.manifest import Manifest
 from dataset.reader import ShardReader
@@ -278,6 +279,31 @@ def test_a_second_tactile_view_is_a_smaller_crop_of_the_same_contact() -> None:
     assert len(xs) / int((whole > 0.5).sum()) == pytest.approx(scale**2, rel=0.1)
 
 
+def test_a_second_vision_view_is_a_grayscale_crop_of_the_same_patch() -> None:
+    cam, _ = _blob_pair()
+    config = AugmentConfig(color=False, vision_channels=3)  # the contract's 1 channel anyway
+    rng = np.random.default_rng(4)
+    colours = np.array(
+        [self_view_params(rng, config, (0.5, 0.8), "vision")["color"].numpy() for _ in range(200)]
+    )
+    # the camera's jitter (contrast 0.7-1.3, no hue), not the gel's (0.9-1.1, hue 0.05)
+    assert colours[:, 1].min() < 0.8 and colours[:, 1].max() > 1.2 and not colours[:, 3].any()
+    # side 0.75 of the field, not turned, centred: the disc 4 mm right, 2 mm up, as in the first
+    still = self_view_params(rng, config, (0.75, 0.75), "vision")
+    still.update(angle=torch.tensor(0.0), flip=torch.tensor(False), shift=torch.zeros(2))
+    still.update(color=torch.tensor([1.0, 1.0, 1.0, 0.0]))
+    crop = vision_self_view(cam, 0.125, still, config)
+    side = self_view_size(config)
+    assert crop.shape == (1, side, side) and crop.dtype == torch.float32
+    ys, xs = np.nonzero(crop[0].numpy() > 0.5)
+    px_per_mm = side / (0.75 * config.field_mm)
+    centre = (side - 1) / 2.0
+    assert xs.mean() - centre == pytest.approx(4.0 * px_per_mm, abs=1.0)
+    assert centre - ys.mean() == pytest.approx(2.0 * px_per_mm, abs=1.0)
+    # the disc of 1.5 mm radius, at the crop's scale
+    assert len(xs) == pytest.approx(math.pi * (1.5 * px_per_mm) ** 2, rel=0.15)
+
+
 def test_pairs_with_a_second_tactile_view_are_the_same_pairs(reader: ShardReader) -> None:
     plain = ContrastivePairs(reader, seed=3)
     doubled = ContrastivePairs(reader, seed=3, self_crop=(0.5, 0.8))
@@ -289,3 +315,16 @@ def test_pairs_with_a_second_tactile_view_are_the_same_pairs(reader: ShardReader
     assert torch.equal(again, b["tactile_2"])  # seeded
     with pytest.raises(ValueError, match="augment='cpu'"):
         ContrastivePairs(reader, augment="device", self_crop=(0.5, 0.8))
+
+
+def test_pairs_with_a_second_vision_view_are_the_same_pairs(reader: ShardReader) -> None:
+    plain = ContrastivePairs(reader, seed=3, self_crop=(0.5, 0.8))
+    both = ContrastivePairs(reader, seed=3, self_crop=(0.5, 0.8), vision_self_crop=(0.5, 0.8))
+    a, b = plain[2], both[2]
+    for key in ("vision", "tactile", "tactile_2"):
+        assert torch.equal(a[key], b[key])  # the camera's view draws from its own generator
+    assert "vision_2" not in a and b["vision_2"].shape == (1, 85, 85)
+    again = ContrastivePairs(reader, seed=3, vision_self_crop=(0.5, 0.8))[2]
+    assert torch.equal(again["vision_2"], b["vision_2"]) and "tactile_2" not in again
+    with pytest.raises(ValueError, match="augment='cpu'"):
+        ContrastivePairs(reader, augment="device", vision_self_crop=(0.5, 0.8))

@@ -126,11 +126,14 @@ def test_torchrun_two_cpu_processes_publish_one_version(tmp_path: Path) -> None:
     assert state is not None and state["global_step"] == 8
 
 
-def test_torchrun_trains_the_tactile_self_term_on_its_own_head(tmp_path: Path) -> None:
+def test_torchrun_trains_the_self_terms_on_their_own_heads(tmp_path: Path) -> None:
     # the second views go through the one DDP-wrapped forward call with their pooled features,
-    # and the head (the loss's, not published) is trained on every rank alike
+    # and the heads (the loss's, not published) are trained on every rank alike
     config = tmp_path / "self.toml"
-    config.write_text("[training.loss]\ntactile_self_weight = 1.0\ntactile_self_head = 16\n")
+    config.write_text(
+        "[training.loss]\ntactile_self_weight = 1.0\ntactile_self_head = 16\n"
+        "vision_self_weight = 0.5\nvision_self_head = 8\n"
+    )
     run, registry = tmp_path / "run", tmp_path / "registry"
     args = ["--config", str(config), "--epochs", "1", "--batch", "64", "--n-train", "128"]
     result = _torchrun_training(run, registry, *args, "--no-rotation", "--json")
@@ -139,5 +142,6 @@ def test_torchrun_trains_the_tactile_self_term_on_its_own_head(tmp_path: Path) -
     assert set(manifest.networks) == {"vision", "tactile"}  # the head is not published
     assert manifest.training_config["loss"]["tactile_self_head"] == 16
     (state,) = (run / "contrastive").glob("state-*.safetensors")  # the head is trained, resumable
-    heads = [k for k in load_file(str(state)) if k.startswith("model.loss.self_head.")]
-    assert len(heads) == 4
+    tensors = load_file(str(state))
+    assert len([k for k in tensors if k.startswith("model.loss.self_head.")]) == 4
+    assert len([k for k in tensors if k.startswith("model.loss.vision_self_head.")]) == 4

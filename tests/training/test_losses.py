@@ -80,6 +80,42 @@ def test_the_tactile_self_term_adds_its_weighted_symmetric_infonce() -> None:
     assert ContrastiveLoss(LossConfig())(V, T, t2).item() == pytest.approx(plain, abs=1e-5)
 
 
+def test_the_vision_self_term_adds_its_own_weighted_infonce_beside_the_tactile_one() -> None:
+    t2, v2 = torch.tensor([[0.8, 0.6], [0.0, 1.0]]), torch.tensor([[0.6, 0.8], [1.0, 0.0]])
+    s = 1 / 0.07
+    plain = info_nce(V, T, s, True).item()
+    loss = ContrastiveLoss(LossConfig(tactile_self_weight=0.5, vision_self_weight=2.0))
+    expected = plain + 0.5 * info_nce(T, t2, s, True).item() + 2.0 * info_nce(V, v2, s, True).item()
+    assert loss(V, T, t2, vision_2=v2).item() == pytest.approx(expected, abs=1e-5)
+    only_vision = plain + 2.0 * info_nce(V, v2, s, True).item()
+    assert loss(V, T, vision_2=v2).item() == pytest.approx(only_vision, abs=1e-5)
+    vision_only = ContrastiveLoss(LossConfig(vision_self_weight=2.0))
+    assert vision_only(V, T, t2).item() == pytest.approx(plain, abs=1e-5)  # no tactile term
+
+
+def test_each_modality_s_own_head_serves_its_own_term() -> None:
+    torch.manual_seed(0)
+    g1, g2 = torch.randn(4, 6), torch.randn(4, 6)
+    config = LossConfig(
+        tactile_self_weight=1.0, tactile_self_head=5, vision_self_weight=1.0, vision_self_head=3
+    )
+    loss = ContrastiveLoss(config, 6, 6)
+    assert loss.self_head is not None and loss.vision_self_head is not None
+    s = 1 / 0.07
+    vision_head = loss.vision_self_head
+    projected = [torch.nn.functional.normalize(vision_head(g), dim=-1) for g in (g1, g2)]
+    assert projected[0].shape == (4, 3)
+    expected = info_nce(V, T, s, True) + info_nce(projected[0], projected[1], s, True)
+    value = loss(V, T, vision_features=(g1, g2))
+    assert value.item() == pytest.approx(expected.item(), abs=1e-5)
+    value.backward()
+    assert all(p.grad is not None for p in vision_head.parameters())
+    assert all(p.grad is None for p in loss.self_head.parameters())  # the tactile head: unused
+    # resumable runs keep their keys: the tactile head's name is the one it always had
+    keys = set(loss.state_dict())
+    assert "self_head.0.weight" in keys and "vision_self_head.0.weight" in keys
+
+
 def test_the_self_term_on_its_own_head_projects_the_pooled_features_first() -> None:
     torch.manual_seed(0)
     f1, f2 = torch.randn(4, 6), torch.randn(4, 6)
@@ -103,3 +139,7 @@ def test_a_self_head_needs_its_term_and_the_trunk_s_width() -> None:
     with pytest.raises(ValueError, match="feature width"):
         ContrastiveLoss(LossConfig(tactile_self_weight=1.0, tactile_self_head=16))
     assert ContrastiveLoss(LossConfig(tactile_self_weight=1.0), 6).self_head is None
+    with pytest.raises(ValueError, match="vision_self_weight"):
+        LossConfig(vision_self_head=16)
+    with pytest.raises(ValueError, match="vision trunk's feature width"):
+        ContrastiveLoss(LossConfig(vision_self_weight=1.0, vision_self_head=16), 6)

@@ -349,6 +349,40 @@ def test_the_tactile_self_term_trains_the_tactile_encoder_on_second_views(collec
     assert all(bool(torch.isfinite(g).all()) and float(g.abs().max()) > 0 for g in grads[:3])
 
 
+def test_the_vision_self_term_trains_the_camera_trunk_through_its_own_head(
+    collected: Path,
+) -> None:
+    import torch
+    from torch.utils.data import default_collate
+
+    from schemas.config import validate_config
+    from schemas.training import TrainingConfig
+    from training.data import build_training_data, dataset_version
+    from training.distributed import init_distributed
+    from training.trainer import ContrastivePhase
+
+    manifest = dataset_version(collected)
+    loss = {"vision_self_weight": 1, "vision_self_head": 16}
+    settings = {"encoder": {"backbone": "tiny", "input_size": 32}, "loss": loss}
+    config = validate_config(TrainingConfig, settings)
+    built = build_training_data(config, collected, manifest)
+    batch = default_collate([built.data.pairs_train[k] for k in range(6)])
+    assert batch["vision_2"].shape == (6, 1, 21, 21) and "tactile_2" not in batch
+    held = built.data.pairs_val
+    assert held is not None and "vision_2" not in held[0]
+    phase = ContrastivePhase(config)
+    assert phase.extras["loss"].self_head is None  # no tactile term asked for
+    ctx = init_distributed()
+    with_term = phase.loss(batch, phase.networks, ctx)
+    without = phase.loss({k: batch[k] for k in ("vision", "tactile")}, phase.networks, ctx)
+    assert with_term.item() > without.item() > 0
+    vision = phase.networks["vision"]
+    trunk = [p for n, p in vision.named_parameters() if not n.startswith("backbone.fc.")]
+    grads = torch.autograd.grad(with_term, trunk[:1])
+    plain = torch.autograd.grad(without, trunk[:1])
+    assert not torch.allclose(grads[0], plain[0])  # the camera's first convolution is asked more
+
+
 def test_the_self_term_on_its_own_head_trains_head_and_trunk_not_the_published_layer(
     collected: Path,
 ) -> None:

@@ -175,7 +175,7 @@ def test_a_batch_that_breaks_the_contract_fails_clearly(tmp_path: Path) -> None:
         )
 
 
-def test_a_second_tactile_view_of_another_shape_is_refused() -> None:
+def test_a_second_view_of_another_shape_is_refused() -> None:
     from training.data_contract import check_pair_batch
 
     batch = {
@@ -187,6 +187,14 @@ def test_a_second_tactile_view_of_another_shape_is_refused() -> None:
         check_pair_batch(batch, SIZE)
     batch["tactile_2"] = torch.rand(4, 3, SIZE // 2, SIZE // 2)  # any square side
     assert check_pair_batch(batch, SIZE)["tactile_2"] is batch["tactile_2"]
+    batch["vision_2"] = torch.rand(4, 3, SIZE // 2, SIZE // 2)  # the camera's: one channel
+    with pytest.raises(BatchContractError, match=r"batch\['vision_2'\] must be \(B, 1, S, S\)"):
+        check_pair_batch(batch, SIZE)
+    batch["vision_2"] = torch.rand(4, 1, SIZE // 2, SIZE // 3)
+    with pytest.raises(BatchContractError, match=r"batch\['vision_2'\] must be \(B, 1, s, s\)"):
+        check_pair_batch(batch, SIZE)
+    batch["vision_2"] = torch.rand(4, 1, SIZE // 2, SIZE // 2)
+    assert check_pair_batch(batch, SIZE)["vision_2"] is batch["vision_2"]
 
 
 def test_resuming_with_another_config_is_refused(tmp_path: Path) -> None:
