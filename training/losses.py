@@ -55,7 +55,7 @@ class ContrastiveLoss(nn.Module):
         self.symmetric = config.kind == "symmetric"
         self.tactile_self_weight = config.tactile_self_weight
         self.vision_self_weight = config.vision_self_weight
-        # the tactile head keeps its first name, so runs started before the vision term resume
+        # the tactile head keeps its first name: its state-file keys are what they always were
         self.self_head: nn.Sequential | None = None
         self.vision_self_head: nn.Sequential | None = None
         for modality, features in (("tactile", tactile_features), ("vision", vision_features)):

@@ -111,7 +111,7 @@ def test_each_modality_s_own_head_serves_its_own_term() -> None:
     value.backward()
     assert all(p.grad is not None for p in vision_head.parameters())
     assert all(p.grad is None for p in loss.self_head.parameters())  # the tactile head: unused
-    # resumable runs keep their keys: the tactile head's name is the one it always had
+    # the tactile head's state keys are the ones it always had, the camera's beside them
     keys = set(loss.state_dict())
     assert "self_head.0.weight" in keys and "vision_self_head.0.weight" in keys
 
