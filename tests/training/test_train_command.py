@@ -12,7 +12,9 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 from safetensors.torch import save_file
@@ -319,8 +321,19 @@ def test_neighbour_batches_read_each_training_pair_s_tactile_position(collected:
     assert getattr(unclustered, "positions", None) is None
 
 
-def test_the_tactile_self_term_trains_the_tactile_encoder_on_second_views(collected: Path) -> None:
-    import torch
+@dataclass
+class SelfTermStep:
+    """One contrastive step's loss on six collected training pairs, with the batch's second
+    views and without them, for the tiny encoders at 32 px and the given ``[training.loss]``."""
+
+    batch: dict[str, Any]
+    held: Any  # the validation pairs
+    phase: Any  # training.trainer.ContrastivePhase
+    with_term: Any  # torch.Tensor
+    without: Any
+
+
+def self_term_step(collected: Path, loss: dict[str, float]) -> SelfTermStep:
     from torch.utils.data import default_collate
 
     from schemas.config import validate_config
@@ -330,22 +343,28 @@ def test_the_tactile_self_term_trains_the_tactile_encoder_on_second_views(collec
     from training.trainer import ContrastivePhase
 
     manifest = dataset_version(collected)
-    encoder = {"backbone": "tiny", "input_size": 32}
-    settings = {"encoder": encoder, "loss": {"tactile_self_weight": 1}}
+    settings = {"encoder": {"backbone": "tiny", "input_size": 32}, "loss": loss}
     config = validate_config(TrainingConfig, settings)
     built = build_training_data(config, collected, manifest)
     batch = default_collate([built.data.pairs_train[k] for k in range(6)])
-    assert batch["tactile"].shape == (6, 3, 32, 32)
-    assert batch["tactile_2"].shape == (6, 3, 21, 21)  # two thirds of the side
-    held = built.data.pairs_val
-    assert held is not None and "tactile_2" not in held[0]  # validation scores the pairs alone
     phase = ContrastivePhase(config)
     ctx = init_distributed()
     with_term = phase.loss(batch, phase.networks, ctx)
     without = phase.loss({k: batch[k] for k in ("vision", "tactile")}, phase.networks, ctx)
-    assert with_term.item() > without.item() > 0  # the term is there, and is a loss
-    tactile = list(phase.networks["tactile"].parameters())
-    grads = torch.autograd.grad(with_term, tactile)
+    return SelfTermStep(batch, built.data.pairs_val, phase, with_term, without)
+
+
+def test_the_tactile_self_term_trains_the_tactile_encoder_on_second_views(collected: Path) -> None:
+    import torch
+
+    step = self_term_step(collected, {"tactile_self_weight": 1})
+    assert step.batch["tactile"].shape == (6, 3, 32, 32)
+    assert step.batch["tactile_2"].shape == (6, 3, 21, 21)  # two thirds of the side
+    held = step.held
+    assert held is not None and "tactile_2" not in held[0]  # validation scores the pairs alone
+    assert step.with_term.item() > step.without.item() > 0  # the term is there, and is a loss
+    tactile = list(step.phase.networks["tactile"].parameters())
+    grads = torch.autograd.grad(step.with_term, tactile)
     assert all(bool(torch.isfinite(g).all()) and float(g.abs().max()) > 0 for g in grads[:3])
 
 
@@ -353,33 +372,17 @@ def test_the_vision_self_term_trains_the_camera_trunk_through_its_own_head(
     collected: Path,
 ) -> None:
     import torch
-    from torch.utils.data import default_collate
 
-    from schemas.config import validate_config
-    from schemas.training import TrainingConfig
-    from training.data import build_training_data, dataset_version
-    from training.distributed import init_distributed
-    from training.trainer import ContrastivePhase
-
-    manifest = dataset_version(collected)
-    loss = {"vision_self_weight": 1, "vision_self_head": 16}
-    settings = {"encoder": {"backbone": "tiny", "input_size": 32}, "loss": loss}
-    config = validate_config(TrainingConfig, settings)
-    built = build_training_data(config, collected, manifest)
-    batch = default_collate([built.data.pairs_train[k] for k in range(6)])
-    assert batch["vision_2"].shape == (6, 1, 21, 21) and "tactile_2" not in batch
-    held = built.data.pairs_val
+    step = self_term_step(collected, {"vision_self_weight": 1, "vision_self_head": 16})
+    assert step.batch["vision_2"].shape == (6, 1, 21, 21) and "tactile_2" not in step.batch
+    held = step.held
     assert held is not None and "vision_2" not in held[0]
-    phase = ContrastivePhase(config)
-    assert phase.extras["loss"].self_head is None  # no tactile term asked for
-    ctx = init_distributed()
-    with_term = phase.loss(batch, phase.networks, ctx)
-    without = phase.loss({k: batch[k] for k in ("vision", "tactile")}, phase.networks, ctx)
-    assert with_term.item() > without.item() > 0
-    vision = phase.networks["vision"]
+    assert step.phase.extras["loss"].self_head is None  # no tactile term asked for
+    assert step.with_term.item() > step.without.item() > 0
+    vision = step.phase.networks["vision"]
     trunk = [p for n, p in vision.named_parameters() if not n.startswith("backbone.fc.")]
-    grads = torch.autograd.grad(with_term, trunk[:1])
-    plain = torch.autograd.grad(without, trunk[:1])
+    grads = torch.autograd.grad(step.with_term, trunk[:1])
+    plain = torch.autograd.grad(step.without, trunk[:1])
     assert not torch.allclose(grads[0], plain[0])  # the camera's first convolution is asked more
 
 
@@ -387,35 +390,20 @@ def test_the_self_term_on_its_own_head_trains_head_and_trunk_not_the_published_l
     collected: Path,
 ) -> None:
     import torch
-    from torch.utils.data import default_collate
 
-    from schemas.config import validate_config
-    from schemas.training import TrainingConfig
-    from training.data import build_training_data, dataset_version
-    from training.distributed import init_distributed
     from training.models import Encoder
-    from training.trainer import ContrastivePhase
 
-    manifest = dataset_version(collected)
-    loss = {"tactile_self_weight": 1, "tactile_self_head": 16}
-    settings = {"encoder": {"backbone": "tiny", "input_size": 32}, "loss": loss}
-    config = validate_config(TrainingConfig, settings)
-    built = build_training_data(config, collected, manifest)
-    batch = default_collate([built.data.pairs_train[k] for k in range(6)])
-    phase = ContrastivePhase(config)
-    head = phase.extras["loss"].self_head
-    assert isinstance(head, torch.nn.Sequential) and "self_head" not in str(phase.networks)
-    ctx = init_distributed()
-    with_term = phase.loss(batch, phase.networks, ctx)
-    without = phase.loss({k: batch[k] for k in ("vision", "tactile")}, phase.networks, ctx)
-    assert with_term.item() > without.item() > 0
-    tactile = phase.networks["tactile"]
+    step = self_term_step(collected, {"tactile_self_weight": 1, "tactile_self_head": 16})
+    head = step.phase.extras["loss"].self_head
+    assert isinstance(head, torch.nn.Sequential) and "self_head" not in str(step.phase.networks)
+    assert step.with_term.item() > step.without.item() > 0
+    tactile = step.phase.networks["tactile"]
     # the term's gradient reaches the head and the trunk, never the published final layer
     trunk = [p for n, p in tactile.named_parameters() if not n.startswith("backbone.fc.")]
     assert isinstance(tactile, Encoder) and isinstance(tactile.backbone.fc, torch.nn.Linear)
     fc = list(tactile.backbone.fc.parameters())
-    grads = torch.autograd.grad(with_term, [*head.parameters(), *trunk, *fc])
-    plain = torch.autograd.grad(without, [*trunk, *fc])
+    grads = torch.autograd.grad(step.with_term, [*head.parameters(), *trunk, *fc])
+    plain = torch.autograd.grad(step.without, [*trunk, *fc])
     n_head, n_trunk = len(list(head.parameters())), len(trunk)
     assert all(float(g.abs().max()) > 0 for g in grads[:n_head])
     assert not torch.allclose(grads[n_head], plain[0])  # the first convolution's
