@@ -124,8 +124,9 @@ class AugmentationConfig(BaseModel):
         (0.5, 0.8),
         strict=False,
         description="with [training.loss] vision_self_weight: the side of the second vision "
-        "view, a square crop of the first view's field of the camera patch turned, shifted "
-        "and flipped anew, as tactile_self_crop draws it for the gel",
+        "view, a square crop of the camera patch's central 16 mm field (the first view's, less "
+        "any vision offset) turned, shifted and flipped anew, as tactile_self_crop draws it "
+        "for the gel",
     )
 
     @field_validator("tactile_self_crop", "vision_self_crop")
@@ -201,9 +202,7 @@ class LossConfig(BaseModel):
     @model_validator(mode="after")
     def _self_head_needs_the_term(self) -> LossConfig:
         for modality in ("tactile", "vision"):
-            if getattr(self, f"{modality}_self_head") and not getattr(
-                self, f"{modality}_self_weight"
-            ):
+            if self.self_head(modality) and not self.self_weight(modality):
                 raise ValueError(
                     f"{modality}_self_head needs {modality}_self_weight > 0 (the term it serves)"
                 )
