@@ -19,6 +19,10 @@ CHROMIUM_ARGS = [
     "--disable-sync",
 ]
 
+# Playwright's expectations wait 5 s by default; on a shared 2-core machine under load a page
+# has missed that by a second (issue 11's notes), so they wait longer. A failure still fails.
+EXPECT_TIMEOUT_MS = 20_000
+
 needs_chromium = pytest.mark.skipif(
     not CHROMIUM.exists(), reason=f"needs Debian's chromium at {CHROMIUM} (apt install chromium)"
 )

@@ -381,4 +381,5 @@ def test_ssvtp_serve_command(served_dir: Path, tmp_path: Path, manifest: Manifes
         assert [v["id"] for v in listed] == [manifest.id]
     finally:
         process.send_signal(signal.SIGTERM)
-        assert process.wait(timeout=20) == 0
+        # it stops in about 2 s; the margin is for a loaded machine (once past 20 s there)
+        assert process.wait(timeout=60) == 0

@@ -22,7 +22,7 @@ import pytest
 
 from collector.progress import load_index
 from schemas.shards import INPROGRESS_SUFFIX, QUARANTINE_DIR, SHARD_DIR
-from tests.browser import CHROMIUM, CHROMIUM_ARGS, needs_chromium
+from tests.browser import CHROMIUM, CHROMIUM_ARGS, EXPECT_TIMEOUT_MS, needs_chromium
 from tests.collector.conftest import small_config_text
 
 URL_LINE = re.compile(r"operator page (http://\S+)")
@@ -212,6 +212,7 @@ def test_status_stays_answered_under_100_requests_per_second(
 def test_operator_resets_surfaces_through_the_page(tmp_path: Path, collects: list[Collect]) -> None:
     sync_api = pytest.importorskip("playwright.sync_api")
     expect = sync_api.expect
+    expect.set_options(timeout=EXPECT_TIMEOUT_MS)
     config = tmp_path / "c.toml"
     config.write_text(
         small_config_text(tmp_path / "data", target=20).replace(
