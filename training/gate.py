@@ -68,6 +68,14 @@ def decide(
     )
 
 
+def as_asked(parent: Mapping[str, float] | None, candidate: Mapping[str, float]) -> Decision:
+    """An explicit continuation (``ssvtp train --from``): publish, with both scores said."""
+    new = score(candidate)
+    old = score(parent) if parent is not None else None
+    against = f", parent {old:.3f}" if old is not None else ""
+    return Decision(True, old, new, 0.0, f"continued as asked ({SCORE} {new:.3f}{against})")
+
+
 @torch.no_grad()
 def evaluate_retrieval(
     vision: nn.Module,

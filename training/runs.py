@@ -2,8 +2,9 @@
 
 Training goes through :func:`training.trainer.train_and_publish` into ``RUN/staged`` (a registry
 of its own), so the candidate exists as a complete, verified version before anyone sees it. Then
-the rule of :mod:`training.gate` decides (for a run that continues a parent) and the staged files
-are published to the real registry under the run's id, or not at all.
+the rule of :mod:`training.gate` decides (for a watched run that continues a parent; a
+continuation the user asked for, ``ssvtp train --from``, is published either way) and the staged
+files are published to the real registry under the run's id, or not at all.
 
 The run directory is a pure function of (dataset version, training configuration, parent):
 running the same command again after a kill resumes the same run, and a run already published
@@ -23,7 +24,7 @@ from schemas.training import CheckpointManifest, TrainingConfig
 from training import checkpoint_io
 from training.checkpoint_io import load_tensors
 from training.data import Built, TrainingDataError
-from training.gate import SCORE, Decision, decide, evaluate_retrieval
+from training.gate import SCORE, Decision, as_asked, decide, evaluate_retrieval
 from training.loader import LoadedCheckpoint, load_checkpoint, load_checkpoint_dir
 from training.registry import DraftFields, Registry, publish
 from training.trainer import model_spec, train_and_publish
@@ -54,13 +55,20 @@ def load_parent(registry: str | Path, version: str, cache: Path) -> LoadedCheckp
 
 
 def check_continuable(parent: CheckpointManifest, config: TrainingConfig) -> None:
-    """The parent's networks must have the shapes this configuration trains."""
+    """The parent's networks must have the shapes this configuration trains (a rotation network
+    the parent lacks is trained from scratch)."""
     have = parent.model
     want = model_spec(config, with_rotation=config.rotation.enabled)
-    for name in ("backbone", "embed_dim", "input_size"):
+    names = ["backbone", "embed_dim", "input_size"]
+    if have.rotation_backbone is not None and want.rotation_backbone is not None:
+        names += ["rotation_kind", "rotation_backbone", "rotation_bins"]
+        names += [
+            "rotation_map_channels" if want.rotation_kind == "turn_scan" else "rotation_hidden"
+        ]
+    for name in names:
         if getattr(have, name) != getattr(want, name):
             raise TrainingDataError(
-                f"the latest version {parent.version} has {name} {getattr(have, name)!r}, the "
+                f"version {parent.version} has {name} {getattr(have, name)!r}, the "
                 f"configuration says {getattr(want, name)!r}; continue with the same settings "
                 "or use another registry"
             )
@@ -83,13 +91,15 @@ def train_version(
     *,
     parent: LoadedCheckpoint | None = None,
     tolerance: float = 0.0,
+    gated: bool = True,
     token: str | None = None,
 ) -> RunResult:
     """Train on ``built`` (from ``parent``'s weights when given) and publish unless it regressed
-    against ``parent`` on the same held-out rounds."""
+    against ``parent`` on the same held-out rounds; ``gated=False`` publishes either way (the
+    user asked for this continuation), the parent's score still measured and recorded."""
     parent_version = parent.manifest.version if parent is not None else None
     run_dir = run_dir_for(runs_root, config, built.manifest.id, parent_version)
-    declined = _declined_before(run_dir)
+    declined = _declined_before(run_dir) if gated else None
     if declined is not None:
         return RunResult(run_dir, None, declined, None)
     initial = None
@@ -115,7 +125,10 @@ def train_version(
     parent_metrics = None
     if parent is not None:
         parent_metrics = evaluate_retrieval(parent.vision, parent.tactile, val, protocol, size)
-    decision = decide(parent_metrics, candidate_metrics, tolerance)
+    if gated:
+        decision = decide(parent_metrics, candidate_metrics, tolerance)
+    else:
+        decision = as_asked(parent_metrics, candidate_metrics)
     checkpoint_io.atomic_write_json(run_dir / DECISION_JSON, asdict(decision))
     if not decision.publish:
         return RunResult(run_dir, staged, decision, None)

@@ -2,9 +2,12 @@
 
 Once (default): freeze the finished shards into a dataset version (or use ``--dataset-version``),
 train from scratch or from ``--pretrained imagenet`` / a weights file, and publish one version whose
-manifest names the dataset version and every shard's sha256. ``--watch``: poll the shards and
-publish the next version from the latest one whenever ``--watch-min-new`` new acknowledged
-samples exist and validation did not regress (:mod:`training.gate` says exactly what it compares).
+manifest names the dataset version and every shard's sha256. ``--from VERSION``: start instead
+from that version's networks in ``--registry`` (a second stage with another configuration, for
+example) and publish the result as its child, its held-out score beside the parent's.
+``--watch``: poll the shards and publish the next version from the latest one whenever
+``--watch-min-new`` new acknowledged samples exist and validation did not regress
+(:mod:`training.gate` says exactly what it compares).
 
 Runs live in ``DATA/training/runs/<dataset>-<config>-<parent>`` (``--run-dir`` elsewhere): the
 same command after a kill resumes the run and never publishes it twice. One process; for several
@@ -56,6 +59,13 @@ def register(subparsers: Any) -> None:
         "--pretrained",
         help="starting weights of every backbone: imagenet (torchvision's, from the torch "
         "cache), a local weights file, or random",
+    )
+    p.add_argument(
+        "--from",
+        dest="from_version",
+        metavar="VERSION",
+        help="start from this version of --registry (vNNNN or 'latest'): its encoders, and its "
+        "rotation network where it has one; published as its child",
     )
     p.add_argument("--epochs", type=int, help="contrastive and rotation epochs")
     p.add_argument("--batch-size", type=int, help="contrastive batch (the rotation one: config)")
@@ -119,6 +129,10 @@ def _check_args(args: argparse.Namespace) -> None:
         raise TrainCommandError(f"--watch-min-new must be at least 1, got {args.watch_min_new}")
     if args.watch_interval_s <= 0:
         raise TrainCommandError("--watch-interval-s must be positive")
+    if args.watch and args.from_version:
+        raise TrainCommandError("--watch continues from the latest version itself; drop --from")
+    if args.from_version is not None and args.pretrained is not None:
+        raise TrainCommandError("--from starts from a version's weights; drop --pretrained")
     if args.watch and args.dataset_version:
         raise TrainCommandError("--watch makes its own dataset versions; drop --dataset-version")
     if args.source is not None:
@@ -170,7 +184,7 @@ def _train(args: argparse.Namespace) -> int:
     from training.data import build_training_data, check_data_dir, dataset_version
     from training.gate import DEFAULT_TOLERANCE
     from training.pretrained import prepare
-    from training.runs import check_registry, train_version
+    from training.runs import check_continuable, check_registry, load_parent, train_version
 
     prepare(config)  # ImageNet weights missing and unreachable: say so now, before any data
     if args.source is not None:
@@ -183,6 +197,10 @@ def _train(args: argparse.Namespace) -> int:
     tolerance = DEFAULT_TOLERANCE if args.watch_tolerance is None else args.watch_tolerance
     if args.watch:
         return _watch(args, config, registry, runs_root, tolerance, progress, token)
+    parent = None
+    if args.from_version is not None:  # a wrong version or shape fails before any data work
+        parent = load_parent(registry, args.from_version, args.data / "training" / "cache")
+        check_continuable(parent.manifest, config)
     if args.source is not None:
         from dataset.s3 import create_s3_version
 
@@ -194,17 +212,22 @@ def _train(args: argparse.Namespace) -> int:
             args.data, args.dataset_version, test_fraction=args.test_fraction, progress=progress
         )
     built = build_training_data(config, args.data, manifest)
+    start = f"from {parent.manifest.version}" if parent is not None else "from scratch"
     _say(
         f"dataset {manifest.id}: {built.train_samples} training samples, {built.val_samples} "
         f"held out (rounds {manifest.splits.test}); {config.encoder.backbone}, "
-        f"{config.optim.epochs} epochs"
+        f"{config.optim.epochs} epochs, {start}"
     )
     try:
-        result = train_version(config, built, registry, runs_root, token=token)
+        result = train_version(
+            config, built, registry, runs_root, parent=parent, gated=False, token=token
+        )
     finally:
         built.reader.close()
     published = result.published
-    assert published is not None  # no parent: nothing to regress from
+    assert published is not None  # not gated: a finished run always publishes
+    if parent is not None:
+        _say(result.decision.reason)
     if args.json:
         print(published.model_dump_json(indent=2))
     else:

@@ -17,14 +17,16 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import torch
 from safetensors.torch import save_file
 
 from schemas.config import Settings, load_config
 from schemas.shards import SHARD_DIR
 from ssvtp.cli import main
 from tests.sim_data import collect_sim_shards
-from tests.training.conftest import REPO, subprocess_env, tiny_toml_text
+from tests.training.conftest import REPO, publish_tiny, subprocess_env, tiny_toml_text
 from training.gate import decide, score
+from training.loader import load_checkpoint_dir
 from training.models import TinyNet
 from training.registry import Registry
 from training.runs import RunResult
@@ -122,6 +124,39 @@ def test_the_manifest_records_a_weights_file_it_started_from(
     started = {"source": "file", "name": None, "file": str(weights), "sha256": digest}
     assert manifest["initialisation"] == {n: started for n in ("vision", "tactile", "rotation")}
     assert manifest["training_config"]["encoder"]["pretrained"] == str(weights)
+
+
+def test_from_a_version_starts_its_encoders_there_and_publishes_its_child(
+    data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The two-stage schedule: a first stage without a rotation network (and with the tactile
+    self term), then a second stage from it with another configuration. A learning rate of
+    1e-9 keeps the second stage's encoders at their start, so they must equal the parent's."""
+    first, second = tmp_path / "first.toml", tmp_path / "second.toml"
+    first.write_text(
+        TINY_TOML.replace("[training.rotation]", "[training.rotation]\nenabled = false")
+        + "[training.loss]\ntactile_self_weight = 1.0\n"
+    )
+    second.write_text(TINY_TOML.replace("lr = 0.003\nepochs = 2", "lr = 1e-9\nepochs = 1", 1))
+    registry = tmp_path / "registry"
+    argv = ["train", "--data", str(data), "--registry", str(registry), "--no-progress"]
+    assert main([*argv, "--config", str(first)]) == 0
+    assert main([*argv, "--config", str(second), "--from", "latest", "--json"]) == 0
+    captured = capsys.readouterr()
+    manifest = json.loads(captured.out.split("published v0001", 1)[1].split("\n", 1)[1])
+    assert manifest["version"] == "v0002" and manifest["parent_version"] == "v0001"
+    assert "continued as asked" in captured.err and "parent" in captured.err
+    parent_started = {"source": "parent", "name": "v0001", "file": None, "sha256": None}
+    assert manifest["initialisation"]["vision"] == parent_started
+    assert manifest["initialisation"]["tactile"] == parent_started
+    assert manifest["initialisation"]["rotation"]["source"] == "random"  # the parent had none
+    assert 0.0 <= manifest["metrics"]["parent_retrieval_top1_mean"] <= 1.0
+    parent, child = (load_checkpoint_dir(registry / v) for v in ("v0001", "v0002"))
+    assert parent.rotation is None and child.rotation is not None
+    for name in ("vision", "tactile"):  # weights, not batch-norm statistics (they move)
+        have = dict(getattr(child, name).named_parameters())
+        for key, tensor in getattr(parent, name).named_parameters():
+            assert torch.allclose(have[key], tensor, atol=1e-5), (name, key)
 
 
 def test_the_watch_scanner_ignores_a_shard_being_written(data: Path) -> None:
@@ -274,6 +309,10 @@ def test_the_regression_rule_compares_mean_top1_of_both_directions() -> None:
         ("registry-file", "is a file"),
         ("registry-scheme", "http(s) URL"),
         ("min-new", "--watch-min-new"),
+        ("from-missing", "v0007"),
+        ("from-watch", "drop --from"),
+        ("from-shape", "input_size"),
+        ("from-rotation", "rotation_bins"),
     ],
 )
 def test_user_mistakes_are_one_line(
@@ -292,6 +331,18 @@ def test_user_mistakes_are_one_line(
         registry = "ftp://example.org/registry"
     elif case == "min-new":
         extra = ["--watch", "--watch-min-new", "0"]
+    elif case == "from-watch":
+        extra = ["--watch", "--from", "latest"]
+    elif case.startswith("from-"):
+        publish_tiny(tmp_path / "registry")  # v0001: the small backbone at 32 px
+        extra = ["--from", "v0007" if case == "from-missing" else "v0001"]
+        tiny_toml = tmp_path / "other-shapes.toml"
+        if case == "from-rotation":
+            tiny_toml.write_text(
+                TINY_TOML.replace("[training.rotation]", "[training.rotation]\nbins = 12")
+            )
+        else:
+            tiny_toml.write_text(TINY_TOML.replace("input_size = 32", "input_size = 48"))
     argv = ["train", "--data", str(data), "--registry", registry, "--config", str(tiny_toml)]
     assert main([*argv, *extra]) == 2
     err = capsys.readouterr().err.strip()
