@@ -212,9 +212,10 @@ class ContrastivePhase:
     name: str = "contrastive"
     networks: dict[str, nn.Module] = field(default_factory=dict)
     extras: dict[str, nn.Module] = field(default_factory=dict)
+    init_weights: bool = True  # False: a parent's weights follow (no pretrained load, no notice)
 
     def __post_init__(self) -> None:
-        vision, tactile = build_encoders(self.config.encoder)
+        vision, tactile = build_encoders(self.config.encoder, self.init_weights)
         encoders = {"vision": vision, "tactile": tactile}
         self.networks = dict(encoders)
         loss = self.config.loss
@@ -286,9 +287,10 @@ class RotationPhase:
     name: str = "rotation"
     networks: dict[str, nn.Module] = field(default_factory=dict)
     extras: dict[str, nn.Module] = field(default_factory=dict)
+    init_weights: bool = True  # as ContrastivePhase's
 
     def __post_init__(self) -> None:
-        self.networks = {"rotation": build_rotation_net(self.config.rotation)}
+        self.networks = {"rotation": build_rotation_net(self.config.rotation, self.init_weights)}
 
     def loss(self, batch: Any, wrapped: Mapping[str, nn.Module], ctx: DistContext) -> torch.Tensor:
         rot = check_rotation_batch(batch, self.config.rotation.bins, self.config.encoder.input_size)
@@ -715,7 +717,8 @@ def train_and_publish(
         run_id = _run_identity(run_dir, config, ctx)
         log = MetricsLog(run_dir, enabled=ctx.is_main)
         try:
-            contrastive = ContrastivePhase(config)
+            seeded = set(initial or {})  # networks a parent's weights start
+            contrastive = ContrastivePhase(config, init_weights=not {"vision", "tactile"} <= seeded)
             result = fit(
                 contrastive,
                 data.pairs_train,
@@ -736,7 +739,7 @@ def train_and_publish(
             with_rotation = config.rotation.enabled and data.rotation_train is not None
             if with_rotation:
                 assert data.rotation_train is not None
-                rotation = RotationPhase(config)
+                rotation = RotationPhase(config, init_weights="rotation" not in seeded)
                 rot = fit(
                     rotation,
                     data.rotation_train,

@@ -11,11 +11,12 @@ import pytest
 import torch
 from torch.utils.data import Dataset
 
-from tests.training.conftest import SIZE, tiny_config
+from tests.training.conftest import SIZE, tiny_config, tiny_networks
 from training.data_contract import BatchContractError, PairSample
 from training.distributed import init_distributed
 from training.loader import load_checkpoint
 from training.metrics import sampled_retrieval
+from training.pretrained import WeightsError
 from training.registry import Registry
 from training.synthetic import SyntheticPairs, SyntheticRotations
 from training.trainer import TrainingData, TrainingError, train_and_publish
@@ -208,6 +209,35 @@ def test_resuming_with_another_config_is_refused(tmp_path: Path) -> None:
     again = train_and_publish(config, data, tmp_path / "run", tmp_path / "reg")
     assert again is not None and again.version == "v0001"
     assert Registry(tmp_path / "reg").versions() == ["v0001"]
+
+
+def test_networks_a_parent_starts_never_load_the_configured_weights(tmp_path: Path) -> None:
+    """A run seeded by a parent (``ssvtp train --from``) does not read ``pretrained``: the parent's
+    weights replace them, so a missing file (or an ImageNet download) must not stop it."""
+    missing = str(tmp_path / "never-read.safetensors")
+    config = tiny_config(
+        encoder={"pretrained": missing},
+        optim={"epochs": 1},
+        rotation={"pretrained": missing, "optim": {"epochs": 1, "batch_size": 32}},
+    )
+    data = TrainingData(
+        SyntheticPairs(64, SIZE),
+        rotation_train=SyntheticRotations(64, config.rotation.bins, SIZE),
+    )
+    with pytest.raises(WeightsError, match="does not exist"):
+        train_and_publish(config, data, tmp_path / "scratch", tmp_path / "reg")
+    published = train_and_publish(
+        config,
+        data,
+        tmp_path / "seeded",
+        tmp_path / "reg",
+        initial=tiny_networks(),
+        parent_version="v0007",
+    )
+    assert published is not None
+    assert {n: r.source for n, r in published.initialisation.items()} == dict.fromkeys(
+        ("vision", "tactile", "rotation"), "parent"
+    )
 
 
 def test_the_tactile_input_chooses_contact_images_or_raw_frames() -> None:
