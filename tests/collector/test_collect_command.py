@@ -27,6 +27,9 @@ from tests.collector.conftest import small_config_text
 
 URL_LINE = re.compile(r"operator page (http://\S+)")
 TOKEN_LINE = re.compile(r"operator token (\S+) \(saved")
+# The collector prints its URL 8 s after start beside a training run (torch's import); at
+# nice 19 under 2-3 such jobs on 2 cores it took over 30 s. A failed start still fails.
+START_TIMEOUT_S = 90.0
 
 
 class Collect:
@@ -43,7 +46,7 @@ class Collect:
         )
         threading.Thread(target=self._read, daemon=True).start()
         try:
-            self.url = self._wait_for(URL_LINE)
+            self.url = self._wait_for(URL_LINE, START_TIMEOUT_S)
         except BaseException:  # never leave a collector running behind a failed start
             self.proc.kill()
             self.proc.wait(10)
