@@ -213,10 +213,15 @@ def _train(args: argparse.Namespace) -> int:
         )
     built = build_training_data(config, args.data, manifest)
     start = f"from {parent.manifest.version}" if parent is not None else "from scratch"
+    epochs = f"{config.optim.epochs} epochs"
+    if config.optim.epochs == 0:
+        rotation = config.rotation
+        epochs = "0 epochs (the encoders as they start), rotation " + (
+            f"{rotation.optim.epochs} epochs" if rotation.enabled else "off"
+        )
     _say(
         f"dataset {manifest.id}: {built.train_samples} training samples, {built.val_samples} "
-        f"held out (rounds {manifest.splits.test}); {config.encoder.backbone}, "
-        f"{config.optim.epochs} epochs, {start}"
+        f"held out (rounds {manifest.splits.test}); {config.encoder.backbone}, {epochs}, {start}"
     )
     try:
         result = train_version(

@@ -159,6 +159,42 @@ def test_from_a_version_starts_its_encoders_there_and_publishes_its_child(
             assert torch.allclose(have[key], tensor, atol=1e-5), (name, key)
 
 
+def test_from_a_version_with_no_contrastive_epochs_trains_its_rotation_network_alone(
+    data: Path, tiny_toml: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``epochs = 0`` in [training.optim] with --from: the parent's encoders are published as
+    they are (every tensor, batch-norm statistics too), and only the rotation network, started
+    from the parent's, trains further: more rotation epochs without retraining the encoders."""
+    second = tmp_path / "rotation-only.toml"
+    second.write_text(TINY_TOML.replace("lr = 0.003\nepochs = 2", "lr = 0.003\nepochs = 0", 1))
+    registry = tmp_path / "registry"
+    argv = ["train", "--data", str(data), "--registry", str(registry), "--no-progress"]
+    assert main([*argv, "--config", str(tiny_toml)]) == 0
+    assert main([*argv, "--config", str(second), "--from", "v0001", "--json"]) == 0
+    captured = capsys.readouterr()
+    manifest = json.loads(captured.out.split("published v0001", 1)[1].split("\n", 1)[1])
+    assert manifest["version"] == "v0002" and manifest["parent_version"] == "v0001"
+    parent_started = {"source": "parent", "name": "v0001", "file": None, "sha256": None}
+    assert manifest["initialisation"] == {
+        n: parent_started for n in ("vision", "tactile", "rotation")
+    }
+    metrics = manifest["metrics"]
+    assert metrics["retrieval_top1_mean"] == pytest.approx(metrics["parent_retrieval_top1_mean"])
+    assert 0.0 <= metrics["rotation_within1"] <= 1.0
+    parent, child = (load_checkpoint_dir(registry / v) for v in ("v0001", "v0002"))
+    for name in ("vision", "tactile"):
+        have = getattr(child, name).state_dict()
+        for key, tensor in getattr(parent, name).state_dict().items():
+            assert torch.equal(have[key], tensor), (name, key)
+    assert parent.rotation is not None and child.rotation is not None
+    moved = [
+        key
+        for key, tensor in parent.rotation.named_parameters()
+        if not torch.equal(dict(child.rotation.named_parameters())[key], tensor)
+    ]
+    assert moved  # the rotation network did train
+
+
 def test_the_watch_scanner_ignores_a_shard_being_written(data: Path) -> None:
     add_inprogress_shard(data)
     shards = ShardScanner(data).scan()
