@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import os
 import sys
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
@@ -124,11 +125,14 @@ def resolve(
     return tensors, Initialisation(source="file", file=str(path), sha256=_sha256(path))
 
 
-def prepare(config: TrainingConfig) -> None:
+def prepare(config: TrainingConfig, seeded: Collection[str] = ()) -> None:
     """Fetch whatever ImageNet weights ``config`` names now, before any data is read: a
-    missing file fails the command at once, not after the dataset is built."""
-    wanted = [(config.encoder.pretrained, config.encoder.backbone)]
-    if config.rotation.enabled:
+    missing file fails the command at once, not after the dataset is built. Networks in
+    ``seeded`` start from a parent's weights and need none."""
+    wanted = []
+    if not {"vision", "tactile"} <= set(seeded):
+        wanted.append((config.encoder.pretrained, config.encoder.backbone))
+    if config.rotation.enabled and "rotation" not in seeded:
         wanted.append((config.rotation.pretrained, config.rotation.backbone))
     for pretrained, backbone in wanted:
         if pretrained == IMAGENET:

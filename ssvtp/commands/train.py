@@ -186,21 +186,22 @@ def _train(args: argparse.Namespace) -> int:
     from training.pretrained import prepare
     from training.runs import check_continuable, check_registry, load_parent, train_version
 
-    prepare(config)  # ImageNet weights missing and unreachable: say so now, before any data
     if args.source is not None:
         args.data.mkdir(parents=True, exist_ok=True)  # the shards come from the store
     check_data_dir(args.data)
     check_registry(registry)
+    parent, seeded = None, set[str]()
+    if args.from_version is not None:  # a wrong version or shape fails before any data work
+        parent = load_parent(registry, args.from_version, args.data / "training" / "cache")
+        check_continuable(parent.manifest, config)
+        seeded = {"vision", "tactile"} | ({"rotation"} if parent.rotation is not None else set())
+    prepare(config, seeded)  # ImageNet weights missing and unreachable: say so before any data
     runs_root = args.run_dir or args.data / "training" / "runs"
     progress = config.run.progress and sys.stderr.isatty()
     token = os.environ.get("SSVTP_OPERATOR_TOKEN")
     tolerance = DEFAULT_TOLERANCE if args.watch_tolerance is None else args.watch_tolerance
     if args.watch:
         return _watch(args, config, registry, runs_root, tolerance, progress, token)
-    parent = None
-    if args.from_version is not None:  # a wrong version or shape fails before any data work
-        parent = load_parent(registry, args.from_version, args.data / "training" / "cache")
-        check_continuable(parent.manifest, config)
     if args.source is not None:
         from dataset.s3 import create_s3_version
 

@@ -18,7 +18,7 @@ from schemas.config import Settings, load_config
 from schemas.training import BackboneName, EncoderConfig, RotationConfig, TrainingConfig
 from tests.training.conftest import REPO, subprocess_env
 from training.models import Encoder
-from training.pretrained import WeightsError, imagenet_file, torch_cache_file
+from training.pretrained import WeightsError, imagenet_file, prepare, torch_cache_file
 from training.rotation import StackedRotationNet
 
 BACKBONE: BackboneName = (
@@ -124,6 +124,27 @@ def test_train_refuses_at_once_without_the_weights(tmp_path: Path) -> None:
     assert WEIGHTS in lines[0] and "TORCH_HOME" in lines[0]
     assert not registry.exists() and not (data / "datasets").exists()
     assert not (data / "training").exists()
+
+
+def test_networks_a_parent_starts_need_no_imagenet_file(offline: Path) -> None:
+    """``ssvtp train --from`` with a config naming ImageNet: the parent's encoders (and its
+    rotation network, where it has one) replace those weights, so their file is not asked for;
+    a network the parent lacks still is."""
+    config = TrainingConfig.model_validate(
+        {
+            "encoder": {"backbone": BACKBONE, "pretrained": "imagenet"},
+            "rotation": {"backbone": BACKBONE, "pretrained": "imagenet"},
+        }
+    )
+    with pytest.raises(WeightsError, match=WEIGHTS):
+        prepare(config)
+    with pytest.raises(WeightsError, match=WEIGHTS):
+        prepare(config, {"vision", "tactile"})  # the rotation network starts from ImageNet
+    prepare(config, {"vision", "tactile", "rotation"})
+    no_rotation = config.model_copy(
+        update={"rotation": config.rotation.model_copy(update={"enabled": False})}
+    )
+    prepare(no_rotation, {"vision", "tactile"})
 
 
 def test_pretrained_setting_and_its_old_name() -> None:
