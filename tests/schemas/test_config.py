@@ -32,6 +32,21 @@ def test_quality_run_configs_load() -> None:
     assert training.rotation.kind == "stacked"
 
 
+def test_the_two_stage_configs_continue_one_another() -> None:
+    """ops/quality/two_stage_1.toml then two_stage_2.toml --from it: the same encoders (or the
+    second refuses to start), the within-modality terms in both, neighbours and no rotation
+    network in the first, plain batches and the rotation network in the second."""
+    first, second = (
+        load_config(Settings, REPO / "ops" / "quality" / f"two_stage_{n}.toml", environ={}).training
+        for n in (1, 2)
+    )
+    assert first.encoder == second.encoder
+    assert not first.rotation.enabled and second.rotation.enabled
+    for stage in (first, second):
+        assert stage.loss.tactile_self_weight > 0 and stage.loss.vision_self_weight > 0
+    assert first.optim.same_round_neighbours > 0 and second.optim.same_round_share == 0
+
+
 def test_precedence_defaults_file_env_flags(tmp_path: Path) -> None:
     path = tmp_path / "c.toml"
     path.write_text("[collector]\ntarget_pairs = 10\nseed = 3\n")
