@@ -20,6 +20,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from torch import nn
+
 from schemas.training import CheckpointManifest, TrainingConfig
 from training import checkpoint_io
 from training.checkpoint_io import load_tensors
@@ -52,6 +54,13 @@ def run_dir_for(root: Path, config: TrainingConfig, dataset_id: str, parent: str
 
 def load_parent(registry: str | Path, version: str, cache: Path) -> LoadedCheckpoint:
     return load_checkpoint(registry, version, cache)
+
+
+def parent_networks(parent: LoadedCheckpoint) -> dict[str, nn.Module]:
+    """The networks a parent version starts: its encoders, and its rotation network where it
+    has one (a network it lacks starts from scratch or its configured weights)."""
+    nets = {"vision": parent.vision, "tactile": parent.tactile, "rotation": parent.rotation}
+    return {name: net for name, net in nets.items() if net is not None}
 
 
 def check_continuable(parent: CheckpointManifest, config: TrainingConfig) -> None:
@@ -105,8 +114,7 @@ def train_version(
     initial = None
     if parent is not None:
         check_continuable(parent.manifest, config)
-        nets = {"vision": parent.vision, "tactile": parent.tactile, "rotation": parent.rotation}
-        initial = {name: net.state_dict() for name, net in nets.items() if net is not None}
+        initial = {name: net.state_dict() for name, net in parent_networks(parent).items()}
     staged = train_and_publish(
         config,
         built.data,

@@ -184,7 +184,13 @@ def _train(args: argparse.Namespace) -> int:
     from training.data import build_training_data, check_data_dir, dataset_version
     from training.gate import DEFAULT_TOLERANCE
     from training.pretrained import prepare
-    from training.runs import check_continuable, check_registry, load_parent, train_version
+    from training.runs import (
+        check_continuable,
+        check_registry,
+        load_parent,
+        parent_networks,
+        train_version,
+    )
 
     if args.source is not None:
         args.data.mkdir(parents=True, exist_ok=True)  # the shards come from the store
@@ -194,7 +200,7 @@ def _train(args: argparse.Namespace) -> int:
     if args.from_version is not None:  # a wrong version or shape fails before any data work
         parent = load_parent(registry, args.from_version, args.data / "training" / "cache")
         check_continuable(parent.manifest, config)
-        seeded = {"vision", "tactile"} | ({"rotation"} if parent.rotation is not None else set())
+        seeded = set(parent_networks(parent))
     prepare(config, seeded)  # ImageNet weights missing and unreachable: say so before any data
     runs_root = args.run_dir or args.data / "training" / "runs"
     progress = config.run.progress and sys.stderr.isatty()

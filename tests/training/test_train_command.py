@@ -126,6 +126,30 @@ def test_the_manifest_records_a_weights_file_it_started_from(
     assert manifest["training_config"]["encoder"]["pretrained"] == str(weights)
 
 
+PARENT_V0001 = {"source": "parent", "name": "v0001", "file": None, "sha256": None}
+
+
+def publish_parent_then_child(
+    data: Path,
+    registry: Path,
+    first: Path,
+    second: Path,
+    from_version: str,
+    capsys: pytest.CaptureFixture[str],
+) -> tuple[dict[str, Any], str]:
+    """v0001 trained by ``first``, then v0002 by ``second`` ``--from`` it: the child's manifest
+    (its --json output) and what the command said on stderr."""
+    argv = ["train", "--data", str(data), "--registry", str(registry), "--no-progress"]
+    assert main([*argv, "--config", str(first)]) == 0
+    assert main([*argv, "--config", str(second), "--from", from_version, "--json"]) == 0
+    captured = capsys.readouterr()
+    manifest: dict[str, Any] = json.loads(
+        captured.out.split("published v0001", 1)[1].split("\n", 1)[1]
+    )
+    assert manifest["version"] == "v0002" and manifest["parent_version"] == "v0001"
+    return manifest, captured.err
+
+
 def test_from_a_version_starts_its_encoders_there_and_publishes_its_child(
     data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -139,16 +163,10 @@ def test_from_a_version_starts_its_encoders_there_and_publishes_its_child(
     )
     second.write_text(TINY_TOML.replace("lr = 0.003\nepochs = 2", "lr = 1e-9\nepochs = 1", 1))
     registry = tmp_path / "registry"
-    argv = ["train", "--data", str(data), "--registry", str(registry), "--no-progress"]
-    assert main([*argv, "--config", str(first)]) == 0
-    assert main([*argv, "--config", str(second), "--from", "latest", "--json"]) == 0
-    captured = capsys.readouterr()
-    manifest = json.loads(captured.out.split("published v0001", 1)[1].split("\n", 1)[1])
-    assert manifest["version"] == "v0002" and manifest["parent_version"] == "v0001"
-    assert "continued as asked" in captured.err and "parent" in captured.err
-    parent_started = {"source": "parent", "name": "v0001", "file": None, "sha256": None}
-    assert manifest["initialisation"]["vision"] == parent_started
-    assert manifest["initialisation"]["tactile"] == parent_started
+    manifest, said = publish_parent_then_child(data, registry, first, second, "latest", capsys)
+    assert "continued as asked" in said and "parent" in said
+    assert manifest["initialisation"]["vision"] == PARENT_V0001
+    assert manifest["initialisation"]["tactile"] == PARENT_V0001
     assert manifest["initialisation"]["rotation"]["source"] == "random"  # the parent had none
     assert 0.0 <= manifest["metrics"]["parent_retrieval_top1_mean"] <= 1.0
     parent, child = (load_checkpoint_dir(registry / v) for v in ("v0001", "v0002"))
@@ -168,15 +186,9 @@ def test_from_a_version_with_no_contrastive_epochs_trains_its_rotation_network_a
     second = tmp_path / "rotation-only.toml"
     second.write_text(TINY_TOML.replace("lr = 0.003\nepochs = 2", "lr = 0.003\nepochs = 0", 1))
     registry = tmp_path / "registry"
-    argv = ["train", "--data", str(data), "--registry", str(registry), "--no-progress"]
-    assert main([*argv, "--config", str(tiny_toml)]) == 0
-    assert main([*argv, "--config", str(second), "--from", "v0001", "--json"]) == 0
-    captured = capsys.readouterr()
-    manifest = json.loads(captured.out.split("published v0001", 1)[1].split("\n", 1)[1])
-    assert manifest["version"] == "v0002" and manifest["parent_version"] == "v0001"
-    parent_started = {"source": "parent", "name": "v0001", "file": None, "sha256": None}
+    manifest, _ = publish_parent_then_child(data, registry, tiny_toml, second, "v0001", capsys)
     assert manifest["initialisation"] == {
-        n: parent_started for n in ("vision", "tactile", "rotation")
+        n: PARENT_V0001 for n in ("vision", "tactile", "rotation")
     }
     metrics = manifest["metrics"]
     assert metrics["retrieval_top1_mean"] == pytest.approx(metrics["parent_retrieval_top1_mean"])
