@@ -5,6 +5,10 @@ Precedence, lowest first: model defaults, the TOML file, the environment, explic
 ``SSVTP_RIG__STAMP__FORCE_N=25`` sets ``rig.stamp.force_n``. Values are read as JSON when they
 parse as JSON (numbers, booleans, lists), else as plain strings.
 
+A file may start from another one: a top-level ``extends = "base.toml"`` (relative to the
+file) reads the base first and lays the file's own settings over it, table by table, so a
+variant of a recipe holds only what it changes. Bases may extend bases; a loop is refused.
+
 The configuration models are strict (``auto_reset = "yes"`` is refused, not read as true), and
 :func:`validate_config` checks them in pydantic's JSON mode, so a TOML array fills a tuple and a
 string fills a path, as JSON has neither.
@@ -27,6 +31,7 @@ from schemas.rig import RigConfig
 from schemas.training import TrainingConfig
 
 ENV_PREFIX = "SSVTP_"
+EXTENDS_KEY = "extends"  # top-level key: the file this one is laid over
 M = TypeVar("M", bound=BaseModel)
 
 
@@ -89,7 +94,45 @@ def env_overrides(environ: Mapping[str, str], prefix: str = ENV_PREFIX) -> dict[
     return tree
 
 
+def overlay(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    """``top`` laid over ``base``: tables merge key by key, anything else in ``top`` replaces."""
+    merged = dict(base)
+    for key, value in top.items():
+        below = merged.get(key)
+        if isinstance(value, Mapping) and isinstance(below, Mapping):
+            merged[key] = overlay(below, value)
+        else:
+            merged[key] = value
+    return merged
+
+
 def read_toml(path: Path) -> dict[str, Any]:
+    """The file's settings, laid over those of the file it ``extends`` (if any)."""
+    return _read_layered(path, ())
+
+
+def _read_layered(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
+    data = _read_one_toml(path)
+    base = data.pop(EXTENDS_KEY, None)
+    if base is None:
+        return data
+    if not isinstance(base, str) or not base:
+        raise ConfigError(
+            f"configuration file {path}: {EXTENDS_KEY} must name a TOML file, got {base!r}"
+        )
+    base_path = path.parent / base
+    here = (*chain, path.resolve())
+    if base_path.resolve() in here:
+        loop = " -> ".join(str(p) for p in (*here, base_path.resolve()))
+        raise ConfigError(f"configuration files extend one another in a loop: {loop}")
+    if not base_path.is_file():
+        raise ConfigError(
+            f"configuration file {path} extends {base!r}, but {base_path} does not exist"
+        )
+    return overlay(_read_layered(base_path, here), data)
+
+
+def _read_one_toml(path: Path) -> dict[str, Any]:
     try:
         with path.open("rb") as stream:
             return tomllib.load(stream)

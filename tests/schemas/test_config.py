@@ -45,6 +45,73 @@ def test_the_two_stage_configs_continue_one_another() -> None:
     for stage in (first, second):
         assert stage.loss.tactile_self_weight > 0 and stage.loss.vision_self_weight > 0
     assert first.optim.same_round_neighbours > 0 and second.optim.same_round_share == 0
+    # both lie over the quality recipe: its networks, optimiser and collection unless they say
+    recipe = load_config(Settings, REPO / "ops" / "quality" / "cpu.toml", environ={})
+    stage_one = load_config(Settings, REPO / "ops" / "quality" / "two_stage_1.toml", environ={})
+    assert first.encoder == recipe.training.encoder
+    assert second.rotation == recipe.training.rotation
+    assert (first.optim.epochs, second.optim.epochs) == (4, 8)
+    assert stage_one.collector == recipe.collector and stage_one.rig == recipe.rig
+
+
+def test_a_file_extends_another_table_by_table(tmp_path: Path) -> None:
+    """``extends``: the base's settings first, the file's over them key by key (arrays and
+    values replaced, tables merged), through a chain of bases, under the environment and flags."""
+    (tmp_path / "root.toml").write_text(
+        "[collector]\ntarget_pairs = 10\nseed = 3\n[collector.grid]\nregion = [0, 0.2, 0, 0.2]\n"
+        "[rig.stamp]\nforce_n = 15.0\n"
+    )
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "mid.toml").write_text(
+        'extends = "../root.toml"\n'
+        "[collector]\nseed = 4\n[collector.grid]\nregion = [0, 0.1, 0, 0.1]\n"
+    )
+    path = tmp_path / "sub" / "top.toml"
+    path.write_text('extends = "mid.toml"\n[collector]\ntarget_pairs = 20\n')
+    env = {"SSVTP_RIG__STAMP__FORCE_N": "25"}
+    settings = load_config(Settings, path, overrides={"collector": {"seed": 9}}, environ=env)
+    assert settings.collector.target_pairs == 20  # the file over its bases
+    assert settings.collector.grid.region == (0.0, 0.1, 0.0, 0.1)  # the nearer base's array
+    assert settings.collector.seed == 9  # flags over everything
+    assert settings.rig.stamp.force_n == 25.0  # the environment over the root's value
+    assert load_config(Settings, path, environ={}).collector.seed == 4
+    assert load_config(Settings, path, environ={}).rig.stamp.force_n == 15.0
+
+
+@pytest.mark.parametrize(
+    ("files", "expected"),
+    [
+        (
+            {"c.toml": 'extends = "c.toml"\n'},
+            r"extend one another in a loop: .*c\.toml -> .*c\.toml",
+        ),
+        (
+            {"c.toml": 'extends = "b.toml"\n', "b.toml": 'extends = "c.toml"\n'},
+            r"in a loop: .*c\.toml -> .*b\.toml -> .*c\.toml",
+        ),
+        (
+            {"c.toml": 'extends = "base.toml"\n'},
+            r"c\.toml extends 'base\.toml', but .*base\.toml does not exist",
+        ),
+        ({"c.toml": "extends = 3\n"}, r"extends must name a TOML file, got 3"),
+        (
+            {"c.toml": 'extends = "b.toml"\n', "b.toml": "[collector\n"},
+            r"b\.toml is not valid TOML",
+        ),
+        (
+            {"c.toml": 'extends = "b.toml"\n', "b.toml": "[collector]\nseed = 1.5\n"},
+            r"collector\.seed: Input should be a valid integer",
+        ),
+    ],
+)
+def test_a_bad_base_file_is_a_clear_error(
+    tmp_path: Path, files: dict[str, str], expected: str
+) -> None:
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    with pytest.raises(ConfigError, match=expected) as raised:
+        load_config(Settings, tmp_path / "c.toml", environ={})
+    assert "\n" not in str(raised.value)
 
 
 def test_precedence_defaults_file_env_flags(tmp_path: Path) -> None:
