@@ -199,6 +199,23 @@ class LossConfig(BaseModel):
         "tactile_self_head does for the gel",
     )
 
+    queue_size: int = Field(
+        0,
+        ge=0,
+        le=65536,
+        description="MoCo's queue: n > 0 scores each query also against the other modality's "
+        "last n keys, made by momentum copies of the encoders (training.momentum), so the loss "
+        "sees n + B negatives instead of the batch's B (Touch and Go held 16 384); the positive "
+        "is the momentum copy's key of the pair. 0: the batch's live embeddings alone",
+    )
+    queue_momentum: float = Field(
+        0.99,
+        ge=0.0,
+        lt=1.0,
+        description="with queue_size: how much of its weights each momentum copy keeps a step "
+        "(MoCo's m; 0.99 follows an encoder over about 100 steps, a run here has 400-1200)",
+    )
+
     @model_validator(mode="after")
     def _self_head_needs_the_term(self) -> LossConfig:
         for modality in ("tactile", "vision"):

@@ -9,6 +9,8 @@ its image (SimCLR's), at the same scale: on the shared embedding, or with ``tact
 on a projection head of its own from the tactile trunk's pooled features (SimCLR's and SLIP's
 arrangement), which this module owns so that it is trained and resumed but never published.
 ``vision_self_weight`` and ``vision_self_head`` are the same term for the camera's views.
+With ``queue_size`` (MoCo, :mod:`training.momentum`) the cross-modal term scores each query
+against the momentum copies' keys of the batch and the other modality's queue instead.
 """
 
 from __future__ import annotations
@@ -31,6 +33,29 @@ def info_nce(
     loss = F.cross_entropy(logits, targets)
     if symmetric:
         loss = (loss + F.cross_entropy(logits.T, targets)) / 2
+    return loss
+
+
+def queued_info_nce(
+    queries: tuple[torch.Tensor, torch.Tensor],
+    keys: tuple[torch.Tensor, torch.Tensor],
+    queues: tuple[torch.Tensor, torch.Tensor],
+    scale: torch.Tensor | float,
+    symmetric: bool,
+) -> torch.Tensor:
+    """MoCo's cross-modal InfoNCE: vision queries against the batch's tactile keys (pair i's
+    the positive) and the tactile queue, and with ``symmetric`` tactile queries against the
+    vision keys and queue. Each tuple is (vision, tactile)."""
+    (q_v, q_t), (k_v, k_t), (bank_v, bank_t) = queries, keys, queues
+
+    def one_way(q: torch.Tensor, k: torch.Tensor, bank: torch.Tensor) -> torch.Tensor:
+        candidates = torch.cat([k.float(), bank.float()])
+        logits = scale * (q.float() @ candidates.T)
+        return F.cross_entropy(logits, torch.arange(len(q), device=logits.device))
+
+    loss = one_way(q_v, k_t, bank_t)
+    if symmetric:
+        loss = (loss + one_way(q_t, k_v, bank_v)) / 2
     return loss
 
 
@@ -90,14 +115,22 @@ class ContrastiveLoss(nn.Module):
         features: tuple[torch.Tensor, torch.Tensor] | None = None,
         vision_2: torch.Tensor | None = None,
         vision_features: tuple[torch.Tensor, torch.Tensor] | None = None,
+        queued: tuple[tuple[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+        | None = None,
     ) -> torch.Tensor:
         """The cross-modal InfoNCE, plus each modality's self weight times the symmetric one
         between its views and their second views where these are given: ``tactile_2`` and
         ``vision_2``, their embeddings, on the shared embedding; ``features`` (tactile) and
         ``vision_features``, the trunk's pooled features of the first views and of the second,
-        with that modality's own head, which projects them first."""
+        with that modality's own head, which projects them first. ``queued``: the momentum
+        copies' keys of the batch and the queues, each (vision, tactile), for MoCo's term in
+        place of the batch's live one."""
         scale = self.scale()
-        loss = info_nce(vision, tactile, scale, self.symmetric)
+        if queued is None:
+            loss = info_nce(vision, tactile, scale, self.symmetric)
+        else:
+            keys, queues = queued
+            loss = queued_info_nce((vision, tactile), keys, queues, scale, self.symmetric)
         terms = (
             (self.tactile_self_weight, self.self_head, tactile, tactile_2, features),
             (self.vision_self_weight, self.vision_self_head, vision, vision_2, vision_features),

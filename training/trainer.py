@@ -47,11 +47,12 @@ from schemas.training import (
     TrainingConfig,
 )
 from training import checkpoint_io
-from training.data_contract import check_pair_batch, check_rotation_batch
+from training.data_contract import PairBatch, check_pair_batch, check_rotation_batch
 from training.distributed import DistContext, gather_with_grad, init_distributed, shutdown
 from training.losses import ContrastiveLoss
 from training.metrics import embed_pairs, rotation_accuracy, sampled_retrieval
 from training.models import build_encoders
+from training.momentum import MomentumKeys
 from training.registry import DraftFields, publish
 from training.rotation import build_rotation_net, predicted_bins, rotation_loss
 
@@ -213,6 +214,7 @@ class ContrastivePhase:
     networks: dict[str, nn.Module] = field(default_factory=dict)
     extras: dict[str, nn.Module] = field(default_factory=dict)
     init_weights: bool = True  # False: a parent's weights follow (no pretrained load, no notice)
+    momentum: MomentumKeys | None = field(default=None, init=False)  # MoCo's, with a queue
 
     def __post_init__(self) -> None:
         vision, tactile = build_encoders(self.config.encoder, self.init_weights)
@@ -224,6 +226,11 @@ class ContrastivePhase:
             if self.own_self_head[modality]:
                 encoder.trunk_and_head()  # refuses, now, a backbone without pooled features
         self.extras = {"loss": ContrastiveLoss(loss, tactile.feature_width, vision.feature_width)}
+        if loss.queue_size:
+            self.momentum = MomentumKeys(
+                encoders, loss.queue_size, loss.queue_momentum, self.config.encoder.embed_dim
+            )
+            self.extras["momentum"] = self.momentum
 
     def loss(self, batch: Any, wrapped: Mapping[str, nn.Module], ctx: DistContext) -> torch.Tensor:
         pair = check_pair_batch(batch, self.config.encoder.input_size)
@@ -231,10 +238,29 @@ class ContrastivePhase:
         t, t2, t_pooled = self._embed(
             "tactile", pair["tactile"], pair.get("tactile_2"), wrapped, ctx
         )
+        queued = self._queued(pair, ctx)
         loss: torch.Tensor = self.extras["loss"](
-            v, t, t2, t_pooled, vision_2=v2, vision_features=v_pooled
+            v, t, t2, t_pooled, vision_2=v2, vision_features=v_pooled, queued=queued
         )
+        if self.momentum is not None and queued is not None:
+            keys, _ = queued
+            self.momentum.enqueue({"vision": keys[0], "tactile": keys[1]})
         return loss
+
+    def _queued(
+        self, pair: PairBatch, ctx: DistContext
+    ) -> tuple[tuple[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]] | None:
+        """MoCo's keys of the batch (from every rank) and the queues before it, or None."""
+        momentum = self.momentum
+        if momentum is None:
+            return None
+        views = {
+            "vision": pair["vision"].to(ctx.device, non_blocking=True),
+            "tactile": pair["tactile"].to(ctx.device, non_blocking=True),
+        }
+        found = momentum.keys(self.networks, views)
+        keys = (gather_with_grad(found["vision"], ctx), gather_with_grad(found["tactile"], ctx))
+        return keys, (momentum.queue("vision"), momentum.queue("tactile"))
 
     def _embed(
         self,
@@ -692,6 +718,19 @@ def initialisation(
     return out
 
 
+def check_queue_fits(config: TrainingConfig, train_pairs: int) -> None:
+    """Refuse a MoCo queue that would still hold a pair's key from the previous epoch when the
+    pair comes round again: its own earlier key would be scored as a negative."""
+    queue, batch = config.loss.queue_size, config.optim.batch_size
+    if queue and queue + batch > train_pairs:
+        raise TrainingError(
+            f"[training.loss] queue_size = {queue} with batch {batch} needs more than "
+            f"{queue + batch} training pairs (this dataset has {train_pairs}): a pair would meet "
+            f"its own key of the last epoch as a negative; use a queue of at most "
+            f"{max(train_pairs - batch, 0)}"
+        )
+
+
 def train_and_publish(
     config: TrainingConfig,
     data: TrainingData,
@@ -708,6 +747,7 @@ def train_and_publish(
     Returns the published manifest on rank 0, None on the other ranks. ``initial`` (network
     name -> state dict, e.g. the parent version's) seeds networks of a fresh run.
     """
+    check_queue_fits(config, len(data.pairs_train))  # type: ignore[arg-type]
     own_ctx = ctx is None
     ctx = ctx or init_distributed()
     try:

@@ -143,3 +143,35 @@ def test_a_self_head_needs_its_term_and_the_trunk_s_width() -> None:
         LossConfig(vision_self_head=16)
     with pytest.raises(ValueError, match="vision trunk's feature width"):
         ContrastiveLoss(LossConfig(vision_self_weight=1.0, vision_self_head=16), 6)
+
+
+def test_the_queued_term_scores_each_query_against_keys_and_queue_by_hand() -> None:
+    from training.losses import queued_info_nce
+
+    bank_t = torch.tensor([[0.0, 1.0]])  # one queued tactile key
+    bank_v = torch.tensor([[1.0, 0.0]])
+    # with the live embeddings as keys and empty queues it is the batch's own InfoNCE
+    empty = torch.zeros(0, 2)
+    for symmetric in (False, True):
+        plain = info_nce(V, T, 1.0, symmetric).item()
+        alone = queued_info_nce((V, T), (V, T), (empty, empty), 1.0, symmetric).item()
+        assert alone == pytest.approx(plain, abs=1e-6)
+    # a queued key is one more candidate for every query of the other modality
+    v2t = (ce([1.0, 0.6, 0.0], 0) + ce([0.0, 0.8, 1.0], 1)) / 2  # rows of V [T; bank_t]^T
+    t2v = (ce([1.0, 0.0, 1.0], 0) + ce([0.6, 0.8, 0.6], 1)) / 2  # rows of T [V; bank_v]^T
+    one = queued_info_nce((V, T), (V, T), (bank_v, bank_t), 1.0, symmetric=False)
+    both = queued_info_nce((V, T), (V, T), (bank_v, bank_t), 1.0, symmetric=True)
+    assert one.item() == pytest.approx(v2t, abs=1e-6)
+    assert both.item() == pytest.approx((v2t + t2v) / 2, abs=1e-6)
+
+
+def test_the_loss_takes_the_queued_term_in_place_of_the_live_one() -> None:
+    loss = ContrastiveLoss(LossConfig(learnable_temperature=False, temperature=1.0))
+    keys = (V, torch.tensor([[0.0, 1.0], [1.0, 0.0]]))  # the momentum copies disagree
+    queues = (torch.zeros(0, 2), torch.zeros(0, 2))
+    live = loss(V, T).item()
+    queued = loss(V, T, queued=(keys, queues)).item()
+    from training.losses import queued_info_nce
+
+    assert queued == pytest.approx(queued_info_nce((V, T), keys, queues, 1.0, True).item())
+    assert queued != pytest.approx(live)

@@ -125,11 +125,17 @@ def _final_weights(run: Path) -> dict[str, torch.Tensor]:
     return {k: v for k, v in state[0].items() if k.startswith("model.")}
 
 
-def test_an_interrupted_run_resumes_to_the_same_weights(tmp_path: Path) -> None:
+@pytest.mark.parametrize("loss", [{}, {"queue_size": 48}], ids=["batch", "queue"])
+def test_an_interrupted_run_resumes_to_the_same_weights(
+    tmp_path: Path, loss: dict[str, Any]
+) -> None:
+    """With a queue the momentum copies, their queues and fill resume too, or the weights
+    after the resumed steps would differ."""
     config = tiny_config(
         optim={"epochs": 2, "batch_size": 32},
         rotation={"enabled": False},
         run={"state_every_steps": 1},
+        loss=loss,
     )
     ctx = init_distributed()
 
@@ -159,6 +165,36 @@ def test_an_interrupted_run_resumes_to_the_same_weights(tmp_path: Path) -> None:
     assert a.keys() == b.keys()
     assert all(torch.equal(a[k], b[k]) for k in a), "resumed weights differ from a straight run"
     assert resumed.metrics["v2t_top1"] == straight.metrics["v2t_top1"]
+
+
+def test_a_run_with_a_queue_learns_and_publishes_only_the_query_encoders(
+    tmp_path: Path,
+) -> None:
+    config = tiny_config(optim={"epochs": 6}, rotation={"enabled": False}, loss={"queue_size": 256})
+    data = TrainingData(
+        pairs_train=SyntheticPairs(512, SIZE, seed=0),
+        pairs_val=SyntheticPairs(128, SIZE, seed=1),
+    )
+    manifest = train_and_publish(config, data, tmp_path / "run", tmp_path / "registry")
+    assert manifest is not None
+    m = manifest.metrics
+    assert m["train_loss_last_epoch"] < 0.75 * m["train_loss_first_epoch"]
+    for direction in ("v2t", "t2v"):  # chance 3 % and 16 %
+        assert m[f"{direction}_top1"] >= 0.20, m
+        assert m[f"{direction}_top5"] >= 0.50, m
+    assert set(manifest.networks) == {"vision", "tactile"}
+    state = _final_weights(tmp_path / "run")
+    assert int(state["model.momentum.filled"]) == 256  # 8 steps of 64 filled the queue
+    copy = state["model.momentum.copies.vision.backbone.fc.weight"]
+    assert not torch.equal(copy, state["model.vision.backbone.fc.weight"])  # it lags
+
+
+def test_a_queue_as_long_as_an_epoch_is_refused_before_training(tmp_path: Path) -> None:
+    config = tiny_config(rotation={"enabled": False}, loss={"queue_size": 100})
+    data = TrainingData(pairs_train=SyntheticPairs(128, SIZE), pairs_val=None)
+    with pytest.raises(TrainingError, match=r"needs more than 164 training pairs .* at most 64"):
+        train_and_publish(config, data, tmp_path / "run", tmp_path / "registry")
+    assert not (tmp_path / "run").exists() and not Registry(tmp_path / "registry").versions()
 
 
 def test_a_batch_that_breaks_the_contract_fails_clearly(tmp_path: Path) -> None:
