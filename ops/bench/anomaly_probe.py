@@ -15,10 +15,15 @@ The weights come from a published checkpoint (``--registry DIR [--version V]``) 
 training state file (``--state FILE --config TOML``: ``RUN/contrastive/state-*.safetensors`` of
 a run directory under ``DATA/training/runs/``, or any copy of it), so a run can be probed while
 it trains. ``--pooled`` compares the tactile trunk's pooled features instead of the embedding.
+``--camera`` probes the other encoder on the same presses: the camera centred over each press
+point at the path's yaw (the collector's placement, ``tasks.motion.look_at``), its central view
+embedded by the vision encoder (with ``--pooled``, its trunk's pooled features): whether the
+camera's side tells the target from its path at all, or only the gel's does not.
 Printed: one line a scene.
 
 Usage: .venv/bin/python ops/bench/anomaly_probe.py --registry DATA/checkpoints
        .venv/bin/python ops/bench/anomaly_probe.py --state STATE --config ops/quality/cpu.toml
+       .venv/bin/python ops/bench/anomaly_probe.py --registry DATA/checkpoints --camera
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ from hardware.sim.tactile import TACTILE_MM_PER_PX
 from hardware.sim.world import SimWorld
 from schemas.config import Settings, load_config
 from schemas.geometry import Pose
+from tasks.motion import look_at
 from tasks.perception import Perception
 from tasks.scene import EVAL_SEED_BASE, make_scene_rig
 from tasks.scoring import touches
@@ -94,8 +100,25 @@ def pooled_features(perception: Perception, frame: U8, background: F32) -> F32:
     return out
 
 
+def camera_features(perception: Perception, image: U8, mm_per_px: float, pooled: bool) -> F32:
+    """The vision encoder's embedding of one camera image's central view (``pooled``: its
+    trunk's pooled features, unit length)."""
+    if not pooled:
+        return perception.embed_camera(image, mm_per_px)
+    view = perception.vision_view(image, mm_per_px)
+    with torch.inference_mode():
+        _, features = perception.checkpoint.vision(perception._vision_tensor([view]), pooled=True)
+    out: F32 = torch.nn.functional.normalize(features, dim=-1)[0].numpy()
+    return out
+
+
 def probe_scene(
-    perception: Perception, preset: str, seed: int, pooled: bool = False, trial: int = 0
+    perception: Perception,
+    preset: str,
+    seed: int,
+    pooled: bool = False,
+    trial: int = 0,
+    camera: bool = False,
 ) -> dict[str, float | str]:
     rig = make_scene_rig(preset, seed)
     with rig_session(rig):
@@ -109,7 +132,10 @@ def probe_scene(
             z = world.pad_height_for_force(x, y, setup.yaw, FORCE_N)
             pose = Pose(x=x, y=y, z=z, yaw=setup.yaw)
             frame, _ = world.render_tactile(pose)
-            if pooled:
+            if camera:
+                shot = look_at(rig, x, y, setup.yaw)
+                embeddings.append(camera_features(perception, shot.image, shot.mm_per_px, pooled))
+            elif pooled:
                 embeddings.append(pooled_features(perception, frame, background))
             else:
                 embeddings.append(perception.embed_tactile(frame, TACTILE_MM_PER_PX, background))
@@ -151,6 +177,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--pooled", action="store_true", help="the trunk's pooled features, not the embedding"
     )
+    parser.add_argument(
+        "--camera", action="store_true", help="the vision encoder on camera views of the presses"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -164,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             parser.error("give --registry DIR or --state FILE --config TOML")
         for preset in args.scenes:
-            row = probe_scene(perception, preset, args.seed, args.pooled, args.trial)
+            row = probe_scene(perception, preset, args.seed, args.pooled, args.trial, args.camera)
             if args.json:
                 print(json.dumps(row), flush=True)
             else:
