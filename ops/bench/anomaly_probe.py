@@ -18,7 +18,7 @@ it trains. ``--pooled`` compares the tactile trunk's pooled features instead of 
 ``--camera`` probes the other encoder on the same presses: the camera centred over each press
 point at the path's yaw (the collector's placement, ``tasks.motion.look_at``), its central view
 embedded by the vision encoder (with ``--pooled``, its trunk's pooled features): whether the
-camera's side tells the target from its path at all, or only the gel's does not.
+camera's encoder tells the target from its path, where the gel's may not.
 Printed: one line a scene.
 
 Usage: .venv/bin/python ops/bench/anomaly_probe.py --registry DATA/checkpoints
@@ -89,27 +89,29 @@ def path_points(setup: TaskSetup) -> list[tuple[float, float, float]]:
     return out
 
 
-def pooled_features(perception: Perception, frame: U8, background: F32) -> F32:
-    """The tactile trunk's pooled features of one frame (what the final layer maps to d),
-    unit length: whether the trunk keeps what the embedding may drop."""
-    view = perception.tactile_view(frame, TACTILE_MM_PER_PX, background=background)
-    net = perception.checkpoint.tactile
+def _unit_pooled(net: torch.nn.Module, inputs: torch.Tensor) -> F32:
+    """An encoder's trunk features of a one-image batch (what its final layer maps to d),
+    unit length."""
     with torch.inference_mode():
-        _, features = net(perception._tactile_tensor([view]), pooled=True)
+        _, features = net(inputs, pooled=True)
     out: F32 = torch.nn.functional.normalize(features, dim=-1)[0].numpy()
     return out
+
+
+def pooled_features(perception: Perception, frame: U8, background: F32) -> F32:
+    """The tactile trunk's pooled features of one frame: whether the trunk keeps what the
+    embedding may drop."""
+    view = perception.tactile_view(frame, TACTILE_MM_PER_PX, background=background)
+    return _unit_pooled(perception.checkpoint.tactile, perception._tactile_tensor([view]))
 
 
 def camera_features(perception: Perception, image: U8, mm_per_px: float, pooled: bool) -> F32:
     """The vision encoder's embedding of one camera image's central view (``pooled``: its
-    trunk's pooled features, unit length)."""
+    trunk's pooled features)."""
     if not pooled:
         return perception.embed_camera(image, mm_per_px)
     view = perception.vision_view(image, mm_per_px)
-    with torch.inference_mode():
-        _, features = perception.checkpoint.vision(perception._vision_tensor([view]), pooled=True)
-    out: F32 = torch.nn.functional.normalize(features, dim=-1)[0].numpy()
-    return out
+    return _unit_pooled(perception.checkpoint.vision, perception._vision_tensor([view]))
 
 
 def probe_scene(
