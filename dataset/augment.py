@@ -635,6 +635,47 @@ def _second_view(
     return _jitter_numpy(out, p["color"], p["order"])
 
 
+def _rigid(angle_deg: float, flip: bool) -> npt.NDArray[np.float64]:
+    """The 2 x 2 part of :func:`_theta`'s output -> input map, in millimetres: orthogonal."""
+    a = math.radians(angle_deg)
+    c, s = math.cos(a), math.sin(a)
+    f = -1.0 if flip else 1.0
+    return np.array([[f * c, -f * s], [s, c]])
+
+
+def pair_correspondence(
+    params: Params, config: AugmentConfig, tactile_w_mm: float, tactile_h_mm: float
+) -> torch.Tensor:
+    """Where each point of a contrastive pair's tactile view lies in its vision view, from the
+    pair's drawn parameters: float32 (2, 2, 3), two ``affine_grid``-style matrices over the
+    tactile view's normalised coordinates (x, y in [-1, 1], ``align_corners=False``):
+
+    - ``[0]``: the point in the sensor's own normalised coordinates; outside [-1, 1] it is the
+      padding around the 16 x 12 mm gel (``tactile_w_mm`` x ``tactile_h_mm``), no contact;
+    - ``[1]``: the same physical point in the vision view's normalised coordinates; outside
+      [-1, 1] it lies beyond the camera patch's crop.
+
+    Both images are centred on the contact and share its frame (what lets a rotation of one be a
+    rotation of the other), so the map is the tactile view's inverse geometry followed by the
+    vision view's forward one: a turn, flip and shift, no scale. A dense cross-modal loss pairs
+    each tactile cell with the vision features found there.
+    """
+    p = {k: v.numpy() for k, v in params.items() if k in _GEOMETRY_KEYS}
+    m_t = _rigid(float(p["t_angle"]), bool(p["t_flip"]))
+    m_v = _rigid(float(p["v_angle"]), bool(p["v_flip"]))
+    half = config.field_mm / 2.0
+    t_t, t_v = p["t_shift"].astype(np.float64), p["v_shift"].astype(np.float64)
+    # sensor mm = M_t (o * half - t_t); vision o = (M_v^T sensor mm + t_v) / half
+    to_sensor_mm = np.hstack([m_t * half, (-m_t @ t_t)[:, None]])
+    scale = np.diag([2.0 / tactile_w_mm, 2.0 / tactile_h_mm])
+    to_sensor = scale @ to_sensor_mm
+    to_vision = np.hstack([m_v.T @ m_t, ((t_v - m_v.T @ m_t @ t_t) / half)[:, None]])
+    return torch.from_numpy(np.stack([to_sensor, to_vision]).astype(np.float32))
+
+
+_GEOMETRY_KEYS = ("t_angle", "t_flip", "t_shift", "v_angle", "v_flip", "v_shift")
+
+
 def stack_params(items: list[Params]) -> Params:
     return {k: torch.stack([item[k] for item in items]) for k in items[0]}
 

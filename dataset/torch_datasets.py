@@ -28,6 +28,7 @@ from dataset.augment import (
     apply_numpy,
     contact_image,
     draw_params,
+    pair_correspondence,
     prescale,
     self_view_params,
     tactile_self_view,
@@ -109,7 +110,10 @@ class ContrastivePairs(_PairDataset):
     image (:func:`dataset.augment.self_view_params`: a crop of that range of the field, its own
     turn and jitter) for a within-modality loss term; ``vision_self_crop`` likewise
     ``vision_2``, of the camera image. Their draws come from generators of their own, so the
-    pair itself is the same with or without them. CPU augmentation only.
+    pair itself is the same with or without them. ``correspondence``: each item also carries
+    where its tactile view lies in its vision view
+    (:func:`dataset.augment.pair_correspondence`), for a dense cross-modal loss term. CPU
+    augmentation only.
     """
 
     def __init__(
@@ -122,20 +126,30 @@ class ContrastivePairs(_PairDataset):
         augment: str = "cpu",
         self_crop: tuple[float, float] | None = None,
         vision_self_crop: tuple[float, float] | None = None,
+        correspondence: bool = False,
     ) -> None:
         super().__init__(reader, indices, config=config, seed=seed, augment=augment)
         if (self_crop is not None or vision_self_crop is not None) and augment != "cpu":
             raise ValueError("a second view (self_crop, vision_self_crop) needs augment='cpu'")
+        if correspondence and augment != "cpu":
+            raise ValueError("correspondence needs augment='cpu'")
         self.self_crop = self_crop
         self.vision_self_crop = vision_self_crop
+        self.correspondence = correspondence
 
     def __getitem__(self, position: int) -> Item:
-        if self.self_crop is None and self.vision_self_crop is None:
+        if self.self_crop is None and self.vision_self_crop is None and not self.correspondence:
             return super().__getitem__(position)
         camera, tactile, params = self._raw(position)
         vision, touch = apply_numpy(camera, tactile, params, self.config)
         index = int(params["index"])
         item = self._item(vision, touch, params)
+        if self.correspondence:
+            tactile_mm = float(params["tactile_mm_per_px"])
+            height, width = tactile.shape[:2]
+            item["correspondence"] = pair_correspondence(
+                params, self.config, width * tactile_mm, height * tactile_mm
+            )
         if self.self_crop is not None:
             rng = np.random.default_rng([self.seed, self.epoch, index, 1])
             second = self_view_params(rng, self.config, self.self_crop)

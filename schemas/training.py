@@ -216,6 +216,31 @@ class LossConfig(BaseModel):
         "(MoCo's m; 0.99 follows an encoder over about 100 steps, a run here has 400-1200)",
     )
 
+    dense_weight: float = Field(
+        0.0,
+        ge=0.0,
+        le=10.0,
+        description="weight of a local cross-modal term beside the global one: symmetric "
+        "InfoNCE between cells of the tactile trunk's feature map and the vision trunk's "
+        "features at the same physical points (each pair's drawn geometry says where), among "
+        "every drawn cell of the batch, its own image's included, so that a cell on a knot "
+        "must be told from one on its thread where the global embedding needs only the thread; "
+        "0: none. Projection heads of its own (1 x 1 convolutions, as DenseCL), never published",
+    )
+    dense_head: int = Field(
+        32, ge=2, le=1024, description="with dense_weight: the dense projection's width"
+    )
+    dense_cells: int = Field(
+        8,
+        ge=1,
+        le=256,
+        description="with dense_weight: tactile cells drawn a pair, among those on the gel that "
+        "the vision view also shows (B x cells candidates for each)",
+    )
+    dense_temperature: float = Field(
+        0.2, gt=0.001, le=10.0, description="with dense_weight: its fixed temperature (DenseCL's)"
+    )
+
     @model_validator(mode="after")
     def _self_head_needs_the_term(self) -> LossConfig:
         for modality in ("tactile", "vision"):

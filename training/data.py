@@ -64,7 +64,7 @@ class ContractView(Dataset[Item]):
     def __getitem__(self, position: int) -> Item:
         item = self.inner[position]
         out: Item = {"vision": item["vision"], "tactile": item["tactile"]}
-        for second in ("tactile_2", "vision_2"):
+        for second in ("tactile_2", "vision_2", "correspondence"):
             if second in item:
                 out[second] = item[second]
         if self.with_label:
@@ -171,6 +171,7 @@ def build_training_data(
         aug: AugmentConfig,
         positions: Sequence[tuple[float, float]] | None = None,
         self_crops: tuple[tuple[float, float] | None, tuple[float, float] | None] = (None, None),
+        correspondence: bool = False,
     ) -> ContractView:
         rounds = [reader.refs[i].round for i in indices]
         tactile_crop, vision_crop = self_crops
@@ -181,6 +182,7 @@ def build_training_data(
             seed=seed,
             self_crop=tactile_crop,
             vision_self_crop=vision_crop,
+            correspondence=correspondence,
         )
         return ContractView(inner, False, rounds, positions)
 
@@ -199,6 +201,7 @@ def build_training_data(
                 config.augment.tactile_self_crop if config.loss.tactile_self_weight > 0 else None,
                 config.augment.vision_self_crop if config.loss.vision_self_weight > 0 else None,
             ),
+            correspondence=config.loss.dense_weight > 0,
         ),
         pairs_val=pairs(val, held),
         rotation_train=rotations(train, fit) if with_rotation else None,

@@ -15,6 +15,9 @@ Images (S = the configured input side, 128 by default):
   tactile_self_weight``).
 - ``vision_2`` (optional, contrastive only): float32 (1, s, s), the same for the camera's image
   (``vision_self_weight``).
+- ``correspondence`` (optional, contrastive only): float32 (2, 2, 3), where the tactile view's
+  points lie on the gel and in the vision view (:func:`dataset.augment.pair_correspondence`),
+  for the dense term (``[training.loss] dense_weight``).
 - ``label`` (rotation only): int64 scalar, the bin of the rotation applied to the tactile image
   relative to the vision image, computed with :func:`schemas.training.angle_to_bin` (bin k is
   centred on k * 360/N_b degrees, counter-clockwise positive as torchvision's ``rotate``).
@@ -38,6 +41,7 @@ class PairSample(TypedDict):
     tactile: torch.Tensor  # (3, S, S) float32 in [0, 1]
     tactile_2: NotRequired[torch.Tensor]  # (3, s, s) float32 in [0, 1]: the self term's view
     vision_2: NotRequired[torch.Tensor]  # (1, s, s) float32 in [0, 1]: the camera's self term
+    correspondence: NotRequired[torch.Tensor]  # (2, 2, 3) float32: the dense term's geometry
     sample_id: NotRequired[str]
 
 
@@ -53,6 +57,7 @@ class PairBatch(TypedDict):
     tactile: torch.Tensor  # (B, 3, S, S)
     tactile_2: NotRequired[torch.Tensor]  # (B, 3, s, s): a second view, the within-modality term
     vision_2: NotRequired[torch.Tensor]  # (B, 1, s, s): the camera's second view
+    correspondence: NotRequired[torch.Tensor]  # (B, 2, 2, 3): the dense term's geometry
 
 
 class RotationBatch(TypedDict):
@@ -96,6 +101,17 @@ def check_pair_batch(batch: Any, size: int | None = None) -> PairBatch:
         out["tactile_2"] = _check_second_view(batch, "tactile_2", 3, tactile.shape[0])
     if "vision_2" in batch:
         out["vision_2"] = _check_second_view(batch, "vision_2", 1, vision.shape[0])
+    if "correspondence" in batch:
+        geometry = batch["correspondence"]
+        shape = (vision.shape[0], 2, 2, 3)
+        if (
+            not isinstance(geometry, torch.Tensor)
+            or tuple(geometry.shape) != shape
+            or not geometry.is_floating_point()
+        ):
+            got = tuple(geometry.shape) if isinstance(geometry, torch.Tensor) else type(geometry)
+            raise BatchContractError(f"batch['correspondence'] must be float {shape}, got {got}")
+        out["correspondence"] = geometry
     return out
 
 

@@ -11,6 +11,10 @@ arrangement), which this module owns so that it is trained and resumed but never
 ``vision_self_weight`` and ``vision_self_head`` are the same term for the camera's views.
 With ``queue_size`` (MoCo, :mod:`training.momentum`) the cross-modal term scores each query
 against the momentum copies' keys of the batch and the other modality's queue instead.
+With ``dense_weight`` a local cross-modal term is added (:func:`dense_info_nce`): each of a few
+cells of the tactile trunk's feature map against the vision features at the same physical point,
+among the other sampled cells of the batch, its own image's included, on projection heads of
+their own (1 x 1 convolutions, DenseCL's arrangement) that this module owns and never publishes.
 """
 
 from __future__ import annotations
@@ -59,6 +63,63 @@ def queued_info_nce(
     return loss
 
 
+def cell_grid(height: int, width: int, device: torch.device) -> torch.Tensor:
+    """The centres of an h x w feature map's cells in the image's normalised coordinates
+    (``align_corners=False``, as the views were warped), as homogeneous (h * w, 3) rows x, y, 1."""
+    ys = (torch.arange(height, device=device) * 2 + 1) / height - 1
+    xs = (torch.arange(width, device=device) * 2 + 1) / width - 1
+    y, x = torch.meshgrid(ys, xs, indexing="ij")
+    return torch.stack([x.flatten(), y.flatten(), torch.ones_like(x.flatten())], -1)
+
+
+def dense_info_nce(
+    vision_map: torch.Tensor,
+    tactile_map: torch.Tensor,
+    correspondence: torch.Tensor,
+    cells: int,
+    scale: float,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """Symmetric InfoNCE between tactile cells and the vision features at the same points.
+
+    ``vision_map``, ``tactile_map``: projected trunk maps (B, D, h, w); ``correspondence``:
+    (B, 2, 2, 3) from :func:`dataset.augment.pair_correspondence`. Of each pair, up to
+    ``cells`` tactile cells are drawn among those on the gel whose point the vision view also
+    shows; the vision map is sampled there (bilinear). Each drawn tactile cell's positive is its
+    own point's vision feature, its negatives every other drawn point of the batch, those of its
+    own image among them: a knot's cell must be told from its thread's. 0 where no cell is
+    usable.
+    """
+    height, width = tactile_map.shape[-2:]
+    grid = cell_grid(height, width, tactile_map.device)  # (hw, 3)
+    geometry = correspondence.to(tactile_map.device, torch.float32)
+    on_gel = (torch.einsum("nk,bjk->bnj", grid, geometry[:, 0]).abs() <= 1).all(-1)
+    seen_at = torch.einsum("nk,bjk->bnj", grid, geometry[:, 1])  # (B, hw, 2)
+    usable = on_gel & (seen_at.abs() <= 1).all(-1)
+    draw = torch.rand(usable.shape, generator=generator, device=usable.device)
+    draw = draw.masked_fill(~usable, -1.0)
+    chosen = draw.topk(min(cells, height * width), dim=1).indices  # (B, k)
+    kept = usable.gather(1, chosen)
+    if not bool(kept.any()):
+        return tactile_map.sum() * 0.0
+    t_cells = tactile_map.flatten(2).transpose(1, 2)  # (B, hw, D)
+    t_chosen = t_cells.gather(1, chosen.unsqueeze(-1).expand(-1, -1, t_cells.shape[-1]))
+    where = seen_at.gather(1, chosen.unsqueeze(-1).expand(-1, -1, 2))  # (B, k, 2)
+    v_chosen = F.grid_sample(
+        vision_map.float(), where.unsqueeze(2), mode="bilinear", align_corners=False
+    )  # (B, D, k, 1)
+    v_chosen = v_chosen.squeeze(-1).transpose(1, 2)
+    t_flat = F.normalize(t_chosen[kept].float(), dim=-1)
+    v_flat = F.normalize(v_chosen[kept], dim=-1)
+    return info_nce(t_flat, v_flat, scale, True)
+
+
+def _dense_projection(features: int, width: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(features, features, 1), nn.ReLU(inplace=True), nn.Conv2d(features, width, 1)
+    )
+
+
 def _projection(features: int, width: int) -> nn.Sequential:
     return nn.Sequential(
         nn.Linear(features, features), nn.ReLU(inplace=True), nn.Linear(features, width)
@@ -96,6 +157,19 @@ class ContrastiveLoss(nn.Module):
                 self.self_head = head
             else:
                 self.vision_self_head = head
+        self.dense_weight = config.dense_weight
+        self.dense_cells = config.dense_cells
+        self.dense_scale = 1.0 / config.dense_temperature
+        self.dense_heads: nn.ModuleDict | None = None
+        if config.dense_weight > 0:
+            if tactile_features is None or vision_features is None:
+                raise ValueError("a dense term needs both trunks' feature widths")
+            self.dense_heads = nn.ModuleDict(
+                {
+                    "vision": _dense_projection(vision_features, config.dense_head),
+                    "tactile": _dense_projection(tactile_features, config.dense_head),
+                }
+            )
         self.max_log_scale = math.log(config.max_scale)
         log_scale = torch.tensor(math.log(1.0 / config.temperature))
         if config.learnable_temperature:
@@ -117,6 +191,7 @@ class ContrastiveLoss(nn.Module):
         vision_features: tuple[torch.Tensor, torch.Tensor] | None = None,
         queued: tuple[tuple[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
         | None = None,
+        dense: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """The cross-modal InfoNCE, plus each modality's self weight times the symmetric one
         between its views and their second views where these are given: ``tactile_2`` and
@@ -124,7 +199,8 @@ class ContrastiveLoss(nn.Module):
         ``vision_features``, the trunk's pooled features of the first views and of the second,
         with that modality's own head, which projects them first. ``queued``: the momentum
         copies' keys of the batch and the queues, each (vision, tactile), for MoCo's term in
-        place of the batch's live one."""
+        place of the batch's live one. ``dense``: the vision and tactile trunk maps and the
+        pairs' correspondence, for the dense term (when its weight is set)."""
         scale = self.scale()
         if queued is None:
             loss = info_nce(vision, tactile, scale, self.symmetric)
@@ -144,4 +220,13 @@ class ContrastiveLoss(nn.Module):
             elif pooled is not None:
                 first, second = (F.normalize(head(f.float()), dim=-1) for f in pooled)
                 loss = loss + weight * info_nce(first, second, scale, True)
+        if self.dense_heads is not None and dense is not None:
+            vision_map, tactile_map, correspondence = dense
+            loss = loss + self.dense_weight * dense_info_nce(
+                self.dense_heads["vision"](vision_map.float()),
+                self.dense_heads["tactile"](tactile_map.float()),
+                correspondence,
+                self.dense_cells,
+                self.dense_scale,
+            )
         return loss

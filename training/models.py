@@ -169,19 +169,30 @@ class Encoder(nn.Module):
         self.feature_width = features
 
     def forward(
-        self, x: torch.Tensor, more: torch.Tensor | None = None, pooled: bool = False
-    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        self,
+        x: torch.Tensor,
+        more: torch.Tensor | None = None,
+        pooled: bool = False,
+        maps: bool = False,
+    ) -> torch.Tensor | tuple[torch.Tensor, ...]:
         """Unit embeddings (B, d) of ``x``; with ``more`` (views of another size: a second
         tactile view) theirs appended, (B + B', d): one forward call, as DDP wants it. With
-        ``pooled`` also the trunk's pooled features the final layer maps to d, (B [+ B'], F)."""
+        ``pooled`` also the trunk's pooled features the final layer maps to d, (B [+ B'], F);
+        with ``maps`` last the trunk's feature map of ``x`` before pooling, (B, F, h, w), for a
+        dense loss term (the embeddings are the same either way: one trunk pass)."""
         views = [x] if more is None else [x, more]
-        if not pooled:
+        if not pooled and not maps:
             embedded = [self.backbone(self._channels(view)) for view in views]
             return F.normalize(torch.cat(embedded), dim=-1)
         trunk, head = self.trunk_and_head()
-        features = torch.cat([F.adaptive_avg_pool2d(trunk(self._channels(v)), 1) for v in views])
-        features = torch.flatten(features, 1)
-        return F.normalize(head(features), dim=-1), features
+        grids = [trunk(self._channels(v)) for v in views]
+        features = torch.flatten(torch.cat([F.adaptive_avg_pool2d(g, 1) for g in grids]), 1)
+        out: tuple[torch.Tensor, ...] = (F.normalize(head(features), dim=-1),)
+        if pooled:
+            out = (*out, features)
+        if maps:
+            out = (*out, grids[0])
+        return out
 
     def trunk_and_head(self) -> tuple[nn.Sequential, nn.Linear]:
         """The backbone's trunk (up to its global pooling) and final layer, sharing weights."""

@@ -47,7 +47,12 @@ from schemas.training import (
     TrainingConfig,
 )
 from training import checkpoint_io
-from training.data_contract import PairBatch, check_pair_batch, check_rotation_batch
+from training.data_contract import (
+    BatchContractError,
+    PairBatch,
+    check_pair_batch,
+    check_rotation_batch,
+)
 from training.distributed import DistContext, gather_with_grad, init_distributed, shutdown
 from training.losses import ContrastiveLoss
 from training.metrics import embed_pairs, rotation_accuracy, sampled_retrieval
@@ -215,6 +220,7 @@ class ContrastivePhase:
     extras: dict[str, nn.Module] = field(default_factory=dict)
     init_weights: bool = True  # False: a parent's weights follow (no pretrained load, no notice)
     momentum: MomentumKeys | None = field(default=None, init=False)  # MoCo's, with a queue
+    dense: bool = field(default=False, init=False)  # the dense cross-modal term is on
 
     def __post_init__(self) -> None:
         vision, tactile = build_encoders(self.config.encoder, self.init_weights)
@@ -222,8 +228,9 @@ class ContrastivePhase:
         self.networks = dict(encoders)
         loss = self.config.loss
         self.own_self_head = {m: loss.self_head(m) > 0 for m in encoders}
+        self.dense = loss.dense_weight > 0
         for modality, encoder in encoders.items():
-            if self.own_self_head[modality]:
+            if self.own_self_head[modality] or self.dense:
                 encoder.trunk_and_head()  # refuses, now, a backbone without pooled features
         self.extras = {"loss": ContrastiveLoss(loss, tactile.feature_width, vision.feature_width)}
         if loss.queue_size:
@@ -234,13 +241,26 @@ class ContrastivePhase:
 
     def loss(self, batch: Any, wrapped: Mapping[str, nn.Module], ctx: DistContext) -> torch.Tensor:
         pair = check_pair_batch(batch, self.config.encoder.input_size)
-        v, v2, v_pooled = self._embed("vision", pair["vision"], pair.get("vision_2"), wrapped, ctx)
-        t, t2, t_pooled = self._embed(
-            "tactile", pair["tactile"], pair.get("tactile_2"), wrapped, ctx
+        correspondence = pair.get("correspondence") if self.dense else None
+        if self.dense and correspondence is None:
+            raise BatchContractError(
+                "[training.loss] dense_weight is set but the batch carries no 'correspondence' "
+                "(where each tactile point lies in the vision view): the dataset must give it"
+            )
+        maps = correspondence is not None
+        v, v2, v_pooled, v_map = self._embed(
+            "vision", pair["vision"], pair.get("vision_2"), wrapped, ctx, maps
+        )
+        t, t2, t_pooled, t_map = self._embed(
+            "tactile", pair["tactile"], pair.get("tactile_2"), wrapped, ctx, maps
         )
         queued = self._queued(pair, ctx)
+        # the dense term is each rank's own: its negatives are the rank's cells, not gathered
+        dense = None
+        if correspondence is not None and v_map is not None and t_map is not None:
+            dense = (v_map, t_map, correspondence.to(ctx.device, non_blocking=True))
         loss: torch.Tensor = self.extras["loss"](
-            v, t, t2, t_pooled, vision_2=v2, vision_features=v_pooled, queued=queued
+            v, t, t2, t_pooled, vision_2=v2, vision_features=v_pooled, queued=queued, dense=dense
         )
         if self.momentum is not None and queued is not None:
             keys, _ = queued
@@ -269,29 +289,37 @@ class ContrastivePhase:
         second: torch.Tensor | None,
         wrapped: Mapping[str, nn.Module],
         ctx: DistContext,
-    ) -> tuple[torch.Tensor, torch.Tensor | None, tuple[torch.Tensor, torch.Tensor] | None]:
+        maps: bool = False,
+    ) -> tuple[
+        torch.Tensor,
+        torch.Tensor | None,
+        tuple[torch.Tensor, torch.Tensor] | None,
+        torch.Tensor | None,
+    ]:
         """One modality's embeddings gathered from every rank (the loss is the global batch's,
         as on one GPU), with its second views' embeddings, or the pooled features of both
-        views where that modality's self term has a head of its own."""
+        views where that modality's self term has a head of its own; with ``maps`` last this
+        rank's trunk feature maps of the first views (the dense term's)."""
         pooled = second is not None and self.own_self_head[modality]
         # the second views are smaller than the first: appended by the encoder, one forward call
         out = wrapped[modality](
             views.to(ctx.device, non_blocking=True),
             None if second is None else second.to(ctx.device, non_blocking=True),
             pooled=pooled,
+            maps=maps,
         )
-        embedded, features = out if pooled else (out, None)
+        parts = out if isinstance(out, tuple) else (out,)
+        embedded = parts[0]
+        features = parts[1] if pooled else None
+        trunk_map = parts[-1] if maps else None
         n = len(views)
         first = gather_with_grad(embedded[:n], ctx)
         if features is not None:
-            return (
-                first,
-                None,
-                (gather_with_grad(features[:n], ctx), gather_with_grad(features[n:], ctx)),
-            )
+            pooled_pair = (gather_with_grad(features[:n], ctx), gather_with_grad(features[n:], ctx))
+            return first, None, pooled_pair, trunk_map
         if second is not None:
-            return first, gather_with_grad(embedded[n:], ctx), None
-        return first, None, None
+            return first, gather_with_grad(embedded[n:], ctx), None, trunk_map
+        return first, None, None, trunk_map
 
     @torch.no_grad()
     def validate(self, dataset: Dataset[Any], ctx: DistContext) -> dict[str, float]:

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F  # noqa: N812
 import torchvision.transforms.v2.functional as TF  # noqa: N812
 from torch.utils.data import DataLoader, default_collate
 from torchvision.transforms import InterpolationMode
@@ -25,6 +26,7 @@ from dataset.augment import (
     apply_numpy,
     contact_image,
     draw_params,
+    pair_correspondence,
     prescale,
     rotation_label,
     self_view_params,
@@ -328,3 +330,58 @@ def test_pairs_with_a_second_vision_view_are_the_same_pairs(reader: ShardReader)
     assert torch.equal(again["vision_2"], b["vision_2"]) and "tactile_2" not in again
     with pytest.raises(ValueError, match="augment='cpu'"):
         ContrastivePairs(reader, augment="device", vision_self_crop=(0.5, 0.8))
+
+
+def _plane(width: int, height: int, mm_per_px: float) -> np.ndarray:
+    """A smooth pattern of the plane about the contact, at an image's pixel centres."""
+    xs = (np.arange(width) - (width - 1) / 2) * mm_per_px
+    ys = (np.arange(height) - (height - 1) / 2) * mm_per_px
+    x, y = np.meshgrid(xs, ys)
+    level = 0.5 + 0.2 * np.sin(1.3 * x + 0.4 * y) + 0.2 * np.cos(0.9 * y - 0.5 * x)
+    return np.asarray(level * 255, dtype=np.uint8)
+
+
+def test_pair_correspondence_finds_each_tactile_point_in_the_vision_view() -> None:
+    # one pattern of the plane, seen by the camera (32 mm at 0.125 mm/px) and by the gel
+    # (16 x 12 mm at 0.05 mm/px): sampled where the map says, the turned, flipped and shifted
+    # vision view shows what the tactile view shows, wherever that point is on the gel
+    config = AugmentConfig(size=96, color=False, vision_channels=1)
+    camera, camera_mm = prescale(_plane(256, 256, 0.125), 0.125, config)
+    gel = np.repeat(_plane(320, 240, 0.05)[..., None], 3, axis=2)
+    tactile, tactile_mm = prescale(gel, 0.05, config)
+    centres = (torch.arange(96) * 2 + 1) / 96 - 1
+    y, x = torch.meshgrid(centres, centres, indexing="ij")
+    points = torch.stack([x, y, torch.ones_like(x)], -1)
+    found_errors, naive_errors = [], []
+    for seed in range(8):
+        params = draw_params(np.random.default_rng(seed), config, camera_mm, tactile_mm)
+        vision, touch = apply_numpy(camera, tactile, params, config)
+        height, width = tactile.shape[:2]
+        geometry = pair_correspondence(params, config, width * tactile_mm, height * tactile_mm)
+        assert geometry.shape == (2, 2, 3) and geometry.dtype == torch.float32
+        on_gel, seen = points @ geometry[0].T, points @ geometry[1].T
+        inside = (on_gel.abs() < 0.95).all(-1) & (seen.abs() < 0.95).all(-1)
+        assert 0.3 < float(inside.float().mean()) < 1.0  # the gel's band less turned corners
+        found = F.grid_sample(vision[None], seen[None], align_corners=False)[0, 0]
+        naive = F.grid_sample(vision[None], points[None, ..., :2], align_corners=False)[0, 0]
+        found_errors.append(float((found - touch[0]).abs()[inside].mean()))
+        naive_errors.append(float((naive - touch[0]).abs()[inside].mean()))
+        # off the gel the tactile view is its padding (black without a contact gain)
+        padding = (on_gel.abs() > 1.05).any(-1)
+        assert bool(padding.any()) and float(touch[0][padding].max()) < 0.01
+    assert max(found_errors) < 0.01
+    assert float(np.mean(naive_errors)) > 0.1  # the same points without the map: elsewhere
+
+
+def test_pairs_with_their_correspondence_are_the_same_pairs(reader: ShardReader) -> None:
+    plain, mapped = (
+        ContrastivePairs(reader, seed=3)[2],
+        ContrastivePairs(reader, seed=3, correspondence=True)[2],
+    )
+    assert torch.equal(plain["vision"], mapped["vision"])
+    assert torch.equal(plain["tactile"], mapped["tactile"])
+    assert "correspondence" not in plain and mapped["correspondence"].shape == (2, 2, 3)
+    turn = mapped["correspondence"][1, :, :2]  # a turn and a flip, no scale
+    assert torch.allclose(turn @ turn.T, torch.eye(2), atol=1e-5)
+    with pytest.raises(ValueError, match="augment='cpu'"):
+        ContrastivePairs(reader, augment="device", correspondence=True)

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from schemas.training import LossConfig
-from training.losses import ContrastiveLoss, info_nce
+from training.losses import ContrastiveLoss, dense_info_nce, info_nce
 
 # unit rows: V = identity, T = [[1, 0], [0.6, 0.8]] -> V T^T = [[1, 0.6], [0, 0.8]]
 V = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
@@ -175,3 +175,72 @@ def test_the_loss_takes_the_queued_term_in_place_of_the_live_one() -> None:
 
     assert queued == pytest.approx(queued_info_nce((V, T), keys, queues, 1.0, True).item())
     assert queued != pytest.approx(live)
+
+
+IDENTITY = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def _geometry(on_gel: torch.Tensor, seen: torch.Tensor, batch: int) -> torch.Tensor:
+    return torch.stack([on_gel, seen]).expand(batch, 2, 2, 3).contiguous()
+
+
+def test_the_dense_term_pairs_each_tactile_cell_with_the_vision_cell_the_geometry_names() -> None:
+    gen = torch.Generator().manual_seed(0)
+    tactile = torch.randn(4, 8, 6, 6, generator=gen)
+    # the vision map is the tactile map turned a quarter: out[i][j] = in[j][5 - i], so the
+    # tactile point (x, y) is the vision point (y, -x)
+    vision = torch.rot90(tactile, 1, dims=(2, 3))
+    quarter = torch.tensor([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    turned = dense_info_nce(vision, tactile, _geometry(IDENTITY, quarter, 4), 8, 10.0, gen)
+    ignored = dense_info_nce(vision, tactile, _geometry(IDENTITY, IDENTITY, 4), 8, 10.0, gen)
+    assert turned.item() < 0.5 < ignored.item()
+
+
+def test_the_dense_term_draws_only_cells_on_the_gel_that_the_vision_view_shows() -> None:
+    gen = torch.Generator().manual_seed(1)
+    vision, tactile = torch.randn(2, 3, 8, 6, 6, generator=gen)
+    # on the gel: y' = 1.5 y + 0.5, so the rows at y = 1/2 and 5/6 (4 and 5) fall off it;
+    # in view: x' = x + 0.4, so the column at x = 5/6 (5) falls beyond the vision view
+    on_gel = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.5, 0.5]])
+    seen = torch.tensor([[1.0, 0.0, 0.4], [0.0, 1.0, 0.0]])
+    geometry = _geometry(on_gel, seen, 3)
+
+    def term(tactile_map: torch.Tensor) -> float:
+        drawn = torch.Generator().manual_seed(2)  # every usable cell is drawn, in one order
+        return dense_info_nce(vision, tactile_map, geometry, 36, 10.0, drawn).item()
+
+    base = term(tactile)
+    unusable = tactile.clone()
+    unusable[:, :, 4:] = torch.randn(3, 8, 2, 6, generator=gen)
+    unusable[:, :, :, 5] = torch.randn(3, 8, 6, generator=gen)
+    assert term(unusable) == pytest.approx(base, abs=1e-6)
+    usable = tactile.clone()
+    usable[:, :, 1, 1] = torch.randn(3, 8, generator=gen)
+    assert term(usable) != pytest.approx(base, abs=1e-4)
+
+
+def test_the_dense_term_is_zero_and_differentiable_without_a_usable_cell() -> None:
+    tactile = torch.randn(2, 8, 6, 6, requires_grad=True)
+    off = torch.tensor([[1.0, 0.0, 5.0], [0.0, 1.0, 0.0]])  # the whole view beside the gel
+    loss = dense_info_nce(torch.randn(2, 8, 6, 6), tactile, _geometry(off, IDENTITY, 2), 8, 5.0)
+    assert loss.item() == 0.0
+    (grad,) = torch.autograd.grad(loss, tactile)
+    assert float(grad.abs().max()) == 0.0
+
+
+def test_the_contrastive_loss_adds_the_dense_term_on_heads_of_its_own() -> None:
+    config = LossConfig(dense_weight=0.5, dense_head=4, dense_cells=4)
+    with pytest.raises(ValueError, match="feature widths"):
+        ContrastiveLoss(config)
+    loss = ContrastiveLoss(config, tactile_features=6, vision_features=5)
+    assert loss.dense_heads is not None
+    last = list(loss.dense_heads["tactile"].children())[-1]
+    assert isinstance(last, torch.nn.Conv2d) and last.out_channels == 4
+    v, t = torch.nn.functional.normalize(torch.randn(2, 3, 8), dim=-1)
+    maps = (torch.randn(3, 5, 6, 6), torch.randn(3, 6, 6, 6, requires_grad=True))
+    dense = (*maps, _geometry(IDENTITY, IDENTITY, 3))
+    with_term, without = loss(v, t, dense=dense), loss(v, t)
+    assert with_term.item() > without.item() > 0
+    (grad,) = torch.autograd.grad(with_term, maps[1])
+    assert float(grad.abs().max()) > 0
+    assert ContrastiveLoss(LossConfig(), 6, 5).dense_heads is None

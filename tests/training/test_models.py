@@ -51,6 +51,18 @@ def test_pooled_features_come_with_the_same_embeddings(backbone: BackboneName) -
     assert torch.allclose(embedded, torch.nn.functional.normalize(fc(features), dim=-1), atol=1e-5)
 
 
+@pytest.mark.parametrize("backbone", ["tiny", "resnet10_narrow"])
+def test_feature_maps_come_with_the_same_embeddings(backbone: BackboneName) -> None:
+    vision, _ = models.build_encoders(EncoderConfig(backbone=backbone, embed_dim=8, input_size=32))
+    vision.eval()
+    images = torch.rand(4, 1, 32, 32)
+    embedded, grid = vision(images, maps=True)
+    assert grid.shape == (4, vision.feature_width, 2, 2)  # 32 px at stride 16
+    assert torch.allclose(embedded, vision(images), atol=1e-5)
+    embedded, features, grid = vision(images, pooled=True, maps=True)
+    assert torch.allclose(features, grid.mean(dim=(2, 3)), atol=1e-5)
+
+
 def test_pooled_features_of_a_backbone_without_them_are_refused() -> None:
     _, tactile = models.build_encoders(EncoderConfig(backbone="tiny", embed_dim=8, input_size=32))
     tactile.backbone = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.LazyLinear(8))

@@ -485,6 +485,38 @@ def test_the_vision_self_term_trains_the_camera_trunk_through_its_own_head(
     assert not torch.allclose(grads[0], plain[0])  # the camera's first convolution is asked more
 
 
+def test_the_dense_term_trains_both_trunks_from_each_pairs_geometry(collected: Path) -> None:
+    import torch
+    from torch.utils.data import default_collate
+
+    from schemas.config import validate_config
+    from schemas.training import TrainingConfig
+    from training.data import build_training_data, dataset_version
+    from training.data_contract import BatchContractError
+    from training.distributed import init_distributed
+    from training.trainer import ContrastivePhase
+
+    settings = {
+        "encoder": {"backbone": "tiny", "input_size": 32},
+        "loss": {"dense_weight": 1.0, "dense_cells": 2},
+    }
+    config = validate_config(TrainingConfig, settings)
+    built = build_training_data(config, collected, dataset_version(collected))
+    batch = default_collate([built.data.pairs_train[k] for k in range(6)])
+    assert batch["correspondence"].shape == (6, 2, 2, 3)
+    held = built.data.pairs_val
+    assert held is not None and "correspondence" not in held[0]  # validation: the pairs alone
+    phase, ctx = ContrastivePhase(config), init_distributed()
+    heads = phase.extras["loss"].dense_heads
+    assert isinstance(heads, torch.nn.ModuleDict) and "dense" not in str(phase.networks)
+    loss = phase.loss(batch, phase.networks, ctx)
+    first_convolutions = [next(phase.networks[m].parameters()) for m in ("vision", "tactile")]
+    grads = torch.autograd.grad(loss, [next(heads.parameters()), *first_convolutions])
+    assert all(float(g.abs().max()) > 0 for g in grads)
+    with pytest.raises(BatchContractError, match="correspondence"):
+        phase.loss({k: batch[k] for k in ("vision", "tactile")}, phase.networks, ctx)
+
+
 def test_the_self_term_on_its_own_head_trains_head_and_trunk_not_the_published_layer(
     collected: Path,
 ) -> None:
