@@ -225,7 +225,8 @@ class LossConfig(BaseModel):
         "features at the same physical points (each pair's drawn geometry says where), among "
         "every drawn cell of the batch, its own image's included, so that a cell on a knot "
         "must be told from one on its thread where the global embedding needs only the thread; "
-        "0: none. Projection heads of its own (1 x 1 convolutions, as DenseCL), never published",
+        "0: none. Projection heads of its own (1 x 1 convolutions, as DenseCL), never published; "
+        "one process only (refused under torchrun)",
     )
     dense_head: int = Field(
         32, ge=2, le=1024, description="with dense_weight: the dense projection's width"

@@ -255,7 +255,7 @@ class ContrastivePhase:
             "tactile", pair["tactile"], pair.get("tactile_2"), wrapped, ctx, maps
         )
         queued = self._queued(pair, ctx)
-        # the dense term is each rank's own: its negatives are the rank's cells, not gathered
+        # one process only (check_dense_runs_alone): the maps are this rank's, not gathered
         dense = None
         if correspondence is not None and v_map is not None and t_map is not None:
             dense = (v_map, t_map, correspondence.to(ctx.device, non_blocking=True))
@@ -759,6 +759,16 @@ def check_queue_fits(config: TrainingConfig, train_pairs: int) -> None:
         )
 
 
+def check_dense_runs_alone(config: TrainingConfig, ctx: DistContext) -> None:
+    """Refuse the dense term under torchrun: it is computed on each rank's own cells, and its
+    heads, which DDP does not wrap, would then drift apart from rank to rank."""
+    if config.loss.dense_weight > 0 and ctx.world > 1:
+        raise TrainingError(
+            f"[training.loss] dense_weight trains on one process only, not on {ctx.world} "
+            "ranks (its heads would drift apart between ranks); run without torchrun or set it to 0"
+        )
+
+
 def train_and_publish(
     config: TrainingConfig,
     data: TrainingData,
@@ -779,6 +789,7 @@ def train_and_publish(
     own_ctx = ctx is None
     ctx = ctx or init_distributed()
     try:
+        check_dense_runs_alone(config, ctx)
         torch.manual_seed(config.run.seed)
         if config.run.threads:
             torch.set_num_threads(config.run.threads)

@@ -304,3 +304,17 @@ def test_the_vision_offset_reaches_training_views_only() -> None:
     assert augment_config(config, train=False).vision_offset_mm is None
     plain = validate_config(TrainingConfig, {})
     assert augment_config(plain, train=True).vision_offset_mm is None
+
+
+def test_the_dense_term_is_refused_under_torchrun_and_runs_alone() -> None:
+    from schemas.training import TrainingConfig
+    from training.distributed import DistContext
+    from training.trainer import check_dense_runs_alone
+
+    dense = TrainingConfig.model_validate({"loss": {"dense_weight": 1.0}})
+    alone = DistContext(rank=0, world=1, local_rank=0, device=torch.device("cpu"))
+    ranks = DistContext(rank=0, world=2, local_rank=0, device=torch.device("cpu"))
+    check_dense_runs_alone(dense, alone)
+    check_dense_runs_alone(TrainingConfig(), ranks)
+    with pytest.raises(TrainingError, match="one process only"):
+        check_dense_runs_alone(dense, ranks)
