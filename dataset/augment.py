@@ -476,6 +476,14 @@ def _pixel_matrix(theta: npt.NDArray[np.float64], size: int, in_w: int, in_h: in
     return np.asarray(to_px @ full @ to_norm, dtype=np.float32)
 
 
+def _rigid(angle_deg: float, flip: bool) -> npt.NDArray[np.float64]:
+    """The 2 x 2 part of :func:`_theta`'s output -> input map, in millimetres: orthogonal."""
+    a = math.radians(angle_deg)
+    c, s = math.cos(a), math.sin(a)
+    f = -1.0 if flip else 1.0
+    return np.array([[f * c, -f * s], [s, c]])
+
+
 def _warp_numpy(
     image: U8,
     mm_per_px: float,
@@ -488,11 +496,8 @@ def _warp_numpy(
     height, width = image.shape[:2]
     # the same matrix as _theta (tested equal), in numpy: torch's per-call overhead on 2 x 3
     # numbers costs more than the warp itself
-    a = math.radians(angle)
-    c, s = math.cos(a), math.sin(a)
-    f = -1.0 if flip else 1.0
     half = config.field_mm / 2.0
-    m00, m01, m10, m11 = f * c, -f * s, s, c
+    (m00, m01), (m10, m11) = _rigid(angle, flip)
     sx, sy = 2.0 / (width * mm_per_px), 2.0 / (height * mm_per_px)
     tx, ty = float(shift[0]), float(shift[1])
     theta = np.array(
@@ -635,14 +640,6 @@ def _second_view(
     return _jitter_numpy(out, p["color"], p["order"])
 
 
-def _rigid(angle_deg: float, flip: bool) -> npt.NDArray[np.float64]:
-    """The 2 x 2 part of :func:`_theta`'s output -> input map, in millimetres: orthogonal."""
-    a = math.radians(angle_deg)
-    c, s = math.cos(a), math.sin(a)
-    f = -1.0 if flip else 1.0
-    return np.array([[f * c, -f * s], [s, c]])
-
-
 def pair_correspondence(
     params: Params, config: AugmentConfig, tactile_w_mm: float, tactile_h_mm: float
 ) -> torch.Tensor:
@@ -660,20 +657,17 @@ def pair_correspondence(
     vision view's forward one: a turn, flip and shift, no scale. A dense cross-modal loss pairs
     each tactile cell with the vision features found there.
     """
-    p = {k: v.numpy() for k, v in params.items() if k in _GEOMETRY_KEYS}
-    m_t = _rigid(float(p["t_angle"]), bool(p["t_flip"]))
-    m_v = _rigid(float(p["v_angle"]), bool(p["v_flip"]))
+    m_t = _rigid(float(params["t_angle"]), bool(params["t_flip"]))
+    m_v = _rigid(float(params["v_angle"]), bool(params["v_flip"]))
     half = config.field_mm / 2.0
-    t_t, t_v = p["t_shift"].astype(np.float64), p["v_shift"].astype(np.float64)
+    t_t = params["t_shift"].numpy().astype(np.float64)
+    t_v = params["v_shift"].numpy().astype(np.float64)
     # sensor mm = M_t (o * half - t_t); vision o = (M_v^T sensor mm + t_v) / half
     to_sensor_mm = np.hstack([m_t * half, (-m_t @ t_t)[:, None]])
     scale = np.diag([2.0 / tactile_w_mm, 2.0 / tactile_h_mm])
     to_sensor = scale @ to_sensor_mm
     to_vision = np.hstack([m_v.T @ m_t, ((t_v - m_v.T @ m_t @ t_t) / half)[:, None]])
     return torch.from_numpy(np.stack([to_sensor, to_vision]).astype(np.float32))
-
-
-_GEOMETRY_KEYS = ("t_angle", "t_flip", "t_shift", "v_angle", "v_flip", "v_shift")
 
 
 def stack_params(items: list[Params]) -> Params:

@@ -241,18 +241,17 @@ class ContrastivePhase:
 
     def loss(self, batch: Any, wrapped: Mapping[str, nn.Module], ctx: DistContext) -> torch.Tensor:
         pair = check_pair_batch(batch, self.config.encoder.input_size)
-        correspondence = pair.get("correspondence") if self.dense else None
+        correspondence = pair.get("correspondence")
         if self.dense and correspondence is None:
             raise BatchContractError(
                 "[training.loss] dense_weight is set but the batch carries no 'correspondence' "
                 "(where each tactile point lies in the vision view): the dataset must give it"
             )
-        maps = correspondence is not None
         v, v2, v_pooled, v_map = self._embed(
-            "vision", pair["vision"], pair.get("vision_2"), wrapped, ctx, maps
+            "vision", pair["vision"], pair.get("vision_2"), wrapped, ctx, self.dense
         )
         t, t2, t_pooled, t_map = self._embed(
-            "tactile", pair["tactile"], pair.get("tactile_2"), wrapped, ctx, maps
+            "tactile", pair["tactile"], pair.get("tactile_2"), wrapped, ctx, self.dense
         )
         queued = self._queued(pair, ctx)
         # one process only (check_dense_runs_alone): the maps are this rank's, not gathered
