@@ -242,6 +242,36 @@ class LossConfig(BaseModel):
         0.2, gt=0.001, le=10.0, description="with dense_weight: its fixed temperature (DenseCL's)"
     )
 
+    paste_share: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="pasted pairs (dataset.paste): this share of each batch's pairs is copied "
+        "with a disc of another pair of the batch pasted into both views at the same physical "
+        "points, and joins the batch as pairs of their own: each is the hard negative of the "
+        "pair it was made from, from which it differs by the disc alone, so the global embedding "
+        "must keep what a few millimetres of the contact show (a knot on its thread). 0: none. "
+        "Costs that share more of each step; not with the self terms (a pasted pair has no "
+        "second view)",
+    )
+    paste_radius_mm: float = Field(
+        2.0, gt=0.0, le=5.0, description="with paste_share: the pasted disc's radius (mm)"
+    )
+
+    @model_validator(mode="after")
+    def _paste_has_no_second_views(self) -> LossConfig:
+        if self.paste_share > 0 and (self.tactile_self_weight > 0 or self.vision_self_weight > 0):
+            raise ValueError(
+                "paste_share cannot be combined with tactile_self_weight or vision_self_weight: "
+                "a pasted pair has no second view for the self terms"
+            )
+        return self
+
+    @property
+    def needs_correspondence(self) -> bool:
+        """Whether the batches must carry each pair's geometry (the dense term, pasted pairs)."""
+        return self.dense_weight > 0 or self.paste_share > 0
+
     @model_validator(mode="after")
     def _self_head_needs_the_term(self) -> LossConfig:
         for modality in ("tactile", "vision"):

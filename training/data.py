@@ -201,7 +201,7 @@ def build_training_data(
                 config.augment.tactile_self_crop if config.loss.tactile_self_weight > 0 else None,
                 config.augment.vision_self_crop if config.loss.vision_self_weight > 0 else None,
             ),
-            correspondence=config.loss.dense_weight > 0,
+            correspondence=config.loss.needs_correspondence,
         ),
         pairs_val=pairs(val, held),
         rotation_train=rotations(train, fit) if with_rotation else None,

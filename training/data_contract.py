@@ -17,7 +17,7 @@ Images (S = the configured input side, 128 by default):
   (``vision_self_weight``).
 - ``correspondence`` (optional, contrastive only): float32 (2, 2, 3), where the tactile view's
   points lie on the gel and in the vision view (:func:`dataset.augment.pair_correspondence`),
-  for the dense term (``[training.loss] dense_weight``).
+  for the dense term and pasted pairs (``[training.loss] dense_weight``, ``paste_share``).
 - ``label`` (rotation only): int64 scalar, the bin of the rotation applied to the tactile image
   relative to the vision image, computed with :func:`schemas.training.angle_to_bin` (bin k is
   centred on k * 360/N_b degrees, counter-clockwise positive as torchvision's ``rotate``).
@@ -41,7 +41,7 @@ class PairSample(TypedDict):
     tactile: torch.Tensor  # (3, S, S) float32 in [0, 1]
     tactile_2: NotRequired[torch.Tensor]  # (3, s, s) float32 in [0, 1]: the self term's view
     vision_2: NotRequired[torch.Tensor]  # (1, s, s) float32 in [0, 1]: the camera's self term
-    correspondence: NotRequired[torch.Tensor]  # (2, 2, 3) float32: the dense term's geometry
+    correspondence: NotRequired[torch.Tensor]  # (2, 2, 3) float32: the pair's geometry
     sample_id: NotRequired[str]
 
 
@@ -57,7 +57,7 @@ class PairBatch(TypedDict):
     tactile: torch.Tensor  # (B, 3, S, S)
     tactile_2: NotRequired[torch.Tensor]  # (B, 3, s, s): a second view, the within-modality term
     vision_2: NotRequired[torch.Tensor]  # (B, 1, s, s): the camera's second view
-    correspondence: NotRequired[torch.Tensor]  # (B, 2, 2, 3): the dense term's geometry
+    correspondence: NotRequired[torch.Tensor]  # (B, 2, 2, 3): the pairs' geometry
 
 
 class RotationBatch(TypedDict):

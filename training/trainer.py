@@ -38,6 +38,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset, Sampler
 from tqdm import tqdm  # type: ignore[import-untyped]
 
+from dataset.paste import with_pasted
 from schemas.errors import SsvtpError
 from schemas.training import (
     CheckpointManifest,
@@ -221,6 +222,7 @@ class ContrastivePhase:
     init_weights: bool = True  # False: a parent's weights follow (no pretrained load, no notice)
     momentum: MomentumKeys | None = field(default=None, init=False)  # MoCo's, with a queue
     dense: bool = field(default=False, init=False)  # the dense cross-modal term is on
+    paste: bool = field(default=False, init=False)  # pasted pairs join each batch
 
     def __post_init__(self) -> None:
         vision, tactile = build_encoders(self.config.encoder, self.init_weights)
@@ -229,6 +231,7 @@ class ContrastivePhase:
         loss = self.config.loss
         self.own_self_head = {m: loss.self_head(m) > 0 for m in encoders}
         self.dense = loss.dense_weight > 0
+        self.paste = loss.paste_share > 0
         for modality, encoder in encoders.items():
             if self.own_self_head[modality] or self.dense:
                 encoder.trunk_and_head()  # refuses, now, a backbone without pooled features
@@ -241,12 +244,15 @@ class ContrastivePhase:
 
     def loss(self, batch: Any, wrapped: Mapping[str, nn.Module], ctx: DistContext) -> torch.Tensor:
         pair = check_pair_batch(batch, self.config.encoder.input_size)
-        correspondence = pair.get("correspondence")
-        if self.dense and correspondence is None:
+        if self.config.loss.needs_correspondence and "correspondence" not in pair:
+            option = "dense_weight" if self.dense else "paste_share"
             raise BatchContractError(
-                "[training.loss] dense_weight is set but the batch carries no 'correspondence' "
+                f"[training.loss] {option} is set but the batch carries no 'correspondence' "
                 "(where each tactile point lies in the vision view): the dataset must give it"
             )
+        if self.paste:
+            pair = self._with_pasted(pair, ctx)
+        correspondence = pair.get("correspondence")
         v, v2, v_pooled, v_map = self._embed(
             "vision", pair["vision"], pair.get("vision_2"), wrapped, ctx, self.dense
         )
@@ -265,6 +271,18 @@ class ContrastivePhase:
             keys, _ = queued
             self.momentum.enqueue({"vision": keys[0], "tactile": keys[1]})
         return loss
+
+    def _with_pasted(self, pair: PairBatch, ctx: DistContext) -> PairBatch:
+        """The batch with its pasted pairs appended (:mod:`dataset.paste`), on the device."""
+        loss = self.config.loss
+        vision, tactile, geometry = with_pasted(
+            pair["vision"].to(ctx.device, non_blocking=True),
+            pair["tactile"].to(ctx.device, non_blocking=True),
+            pair["correspondence"].to(ctx.device, non_blocking=True),
+            loss.paste_share,
+            loss.paste_radius_mm,
+        )
+        return {"vision": vision, "tactile": tactile, "correspondence": geometry}
 
     def _queued(
         self, pair: PairBatch, ctx: DistContext

@@ -151,6 +151,10 @@ def test_backend_chosen_by_name_from_config(tmp_path: Path) -> None:
             "[training.augment]\nvision_offset_mm = 6.0\n",
             r"training\.augment\.vision_offset_mm: Input should be less than or equal to 4\.6",
         ),
+        (
+            "[training.loss]\npaste_share = 0.25\ntactile_self_weight = 1.0\n",
+            r"training\.loss: .*paste_share cannot be combined with tactile_self_weight",
+        ),
     ],
 )
 def test_bad_values_read_like_sentences(tmp_path: Path, text: str, expected: str) -> None:

@@ -517,6 +517,50 @@ def test_the_dense_term_trains_both_trunks_from_each_pairs_geometry(collected: P
         phase.loss({k: batch[k] for k in ("vision", "tactile")}, phase.networks, ctx)
 
 
+def test_pasted_pairs_join_each_batch_as_pairs_of_their_own(collected: Path) -> None:
+    import torch
+    from torch.utils.data import default_collate
+
+    from schemas.config import validate_config
+    from schemas.training import TrainingConfig
+    from training.data import build_training_data, dataset_version
+    from training.data_contract import BatchContractError
+    from training.distributed import init_distributed
+    from training.trainer import ContrastivePhase
+
+    settings = {"encoder": {"backbone": "tiny", "input_size": 32}, "loss": {"paste_share": 0.5}}
+    config = validate_config(TrainingConfig, settings)
+    built = build_training_data(config, collected, dataset_version(collected))
+    batch = default_collate([built.data.pairs_train[k] for k in range(6)])
+    assert batch["correspondence"].shape == (6, 2, 2, 3)  # the dataset gives the geometry
+    phase, ctx = ContrastivePhase(config), init_distributed()
+    torch.manual_seed(0)
+    pasted = phase._with_pasted(batch, ctx)
+    assert pasted["vision"].shape[0] == pasted["tactile"].shape[0] == 9
+    assert torch.equal(pasted["tactile"][:6], batch["tactile"])
+    # each new pair is a real collected one changed within its disc only
+    for k in range(6, 9):
+        same = [
+            float((pasted["tactile"][k] == batch["tactile"][i]).float().mean()) for i in range(6)
+        ]
+        assert 0.6 < max(same) < 1.0
+    # the loss is the batch's with its pasted pairs: the same draws give the same loss
+    torch.manual_seed(1)
+    loss = phase.loss(batch, phase.networks, ctx)
+    torch.manual_seed(1)
+    again = phase._with_pasted(batch, ctx)
+    embedded = [phase.networks[m](again[m]) for m in ("vision", "tactile")]
+    assert loss.item() == pytest.approx(phase.extras["loss"](*embedded).item(), rel=1e-5)
+    own = [phase.networks[m](batch[m]) for m in ("vision", "tactile")]
+    assert loss.item() != pytest.approx(phase.extras["loss"](*own).item(), rel=1e-3)
+    grads = torch.autograd.grad(
+        loss, [next(phase.networks[m].parameters()) for m in ("vision", "tactile")]
+    )
+    assert all(float(g.abs().max()) > 0 for g in grads)
+    with pytest.raises(BatchContractError, match="paste_share"):
+        phase.loss({k: batch[k] for k in ("vision", "tactile")}, phase.networks, ctx)
+
+
 def test_the_self_term_on_its_own_head_trains_head_and_trunk_not_the_published_layer(
     collected: Path,
 ) -> None:

@@ -1,0 +1,173 @@
+"""Pasted pairs: new contrastive pairs that differ from one of the batch's by a local patch.
+
+A pair's two views show the same physical square (:func:`dataset.augment.pair_correspondence`
+says where each tactile point lies in the vision view), so a disc of another pair can be pasted
+into both of its images at the same physical points: the result is a consistent pair of its own
+(what the gel feels there is what the camera sees there), and the hard negative of the pair it
+was made from, from which it differs by the disc alone. A global embedding that must tell the two
+apart has to keep what a few millimetres of the contact show, as a knot on a thread or a nut
+under foam does, instead of the surface around it that the rest of the batch already tells
+apart.
+
+Batched torch on the device, after the views are made (CPU or GPU alike): the tactile view takes
+the donor's pixels at the same view coordinates; the vision view takes the donor's vision
+pixels at the same physical points, one affine resample per pair (the two views' turns and
+flips differ). The disc is kept to where both pairs' views show the gel and the camera patch.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F  # noqa: N812  (torch's conventional alias)
+
+from dataset.augment import AugmentConfig
+
+FIELD_MM = AugmentConfig().field_mm  # both views' side
+# discs are centred within this of the view's centre, less their radius: the 16 x 12 mm DIGIT
+# gel's half-height, so that they lie on the gel at any turn (the rest is clipped)
+GEL_HALF_HEIGHT_MM = 6.0
+EDGE_MM = 0.5  # the disc's rim, a linear blend
+
+
+def pixel_grid(size: int, device: torch.device) -> torch.Tensor:
+    """A square view's pixel centres in normalised coordinates (``align_corners=False``), as
+    homogeneous (size, size, 3) x, y, 1."""
+    axis = (torch.arange(size, device=device, dtype=torch.float32) * 2 + 1) / size - 1
+    y, x = torch.meshgrid(axis, axis, indexing="ij")
+    return torch.stack([x, y, torch.ones_like(x)], -1)
+
+
+def _inverse(affine: torch.Tensor) -> torch.Tensor:
+    """(K, 2, 3) ``[M | b]`` -> ``[M^-1 | -M^-1 b]``."""
+    m_inv = torch.linalg.inv(affine[:, :, :2])
+    return torch.cat([m_inv, -(m_inv @ affine[:, :, 2:])], -1)
+
+
+def _apply(affine: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """(K, 2, 3) maps of (K, h, w, 3) homogeneous points -> (K, h, w, 2)."""
+    return torch.einsum("khwj,kij->khwi", points, affine)
+
+
+def _inside(points: torch.Tensor) -> torch.Tensor:
+    return (points.abs() <= 1).all(-1)
+
+
+def patch_weight(
+    points: torch.Tensor,
+    centres: torch.Tensor,
+    radius: float,
+    edge: float,
+    recipient: torch.Tensor,
+    donor: torch.Tensor,
+) -> torch.Tensor:
+    """How much of the donor each tactile-view point takes, in [0, 1]: (K, h, w).
+
+    ``points``: (K, h, w, 3) homogeneous tactile-view coordinates; ``centres``: (K, 2); the disc
+    of ``radius`` has a linear rim ``edge`` wide (both normalised: the view's half side is 1), so
+    no hard step marks the paste. Zero wherever either pair's view misses the gel or the camera
+    patch there (``recipient``, ``donor``: (K, 2, 2, 3) correspondences).
+    """
+    distance = (points[..., :2] - centres[:, None, None, :]).norm(dim=-1)
+    disc = ((radius - distance) / edge + 0.5).clamp(0.0, 1.0)
+    shown = torch.ones_like(disc, dtype=torch.bool)
+    for geometry in (recipient, donor):
+        shown &= _inside(_apply(geometry[:, 0], points)) & _inside(_apply(geometry[:, 1], points))
+    weight: torch.Tensor = disc * shown
+    return weight
+
+
+def paste_pairs(
+    vision: torch.Tensor,
+    tactile: torch.Tensor,
+    correspondence: torch.Tensor,
+    recipients: torch.Tensor,
+    donors: torch.Tensor,
+    centres: torch.Tensor,
+    radius: float,
+    edge: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """New views: each recipient pair with a disc of its donor pasted into both images.
+
+    ``vision`` (B, C, S, S), ``tactile`` (B, 3, S, S) and ``correspondence`` (B, 2, 2, 3) are a
+    batch's views and geometry; ``recipients`` and ``donors`` (K,) index it; ``centres`` (K, 2)
+    are the discs' centres in the tactile view's normalised coordinates. Returns the K new
+    vision and tactile views (the recipients' correspondence is theirs too). The batch is not
+    changed.
+    """
+    geometry = correspondence.to(tactile.device, torch.float32)
+    into, come_from = geometry[recipients], geometry[donors]
+    centres = centres.to(tactile.device, torch.float32)
+
+    t_points = pixel_grid(tactile.shape[-1], tactile.device).expand(len(recipients), -1, -1, -1)
+    t_weight = patch_weight(t_points, centres, radius, edge, into, come_from).unsqueeze(1)
+    new_tactile = torch.lerp(tactile[recipients], tactile[donors], t_weight.to(tactile.dtype))
+
+    # each recipient vision pixel -> its tactile-view point -> the donor's vision pixel there
+    v_points = pixel_grid(vision.shape[-1], vision.device).expand(len(recipients), -1, -1, -1)
+    to_tactile = _inverse(into[:, 1])
+    t_of_v = _apply(to_tactile, v_points)
+    t_of_v_h = torch.cat([t_of_v, torch.ones_like(t_of_v[..., :1])], -1)
+    v_weight = patch_weight(t_of_v_h, centres, radius, edge, into, come_from).unsqueeze(1)
+    donor_at = _apply(come_from[:, 1], t_of_v_h)
+    donor_vision = F.grid_sample(
+        vision[donors].float(), donor_at, mode="bilinear", align_corners=False
+    ).to(vision.dtype)
+    new_vision = torch.lerp(vision[recipients], donor_vision, v_weight.to(vision.dtype))
+    return new_vision, new_tactile
+
+
+def draw_pastes(
+    batch: int,
+    count: int,
+    spread: float,
+    device: torch.device,
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``count`` recipients (distinct), a donor for each (another pair of the batch) and disc
+    centres uniform in a disc of ``spread`` about the tactile view's centre."""
+    if batch < 2:
+        raise ValueError(f"pasting needs a batch of 2 or more pairs, not {batch}")
+    count = min(count, batch)
+    recipients = torch.randperm(batch, generator=generator, device=device)[:count]
+    step = torch.randint(1, batch, (count,), generator=generator, device=device)
+    donors = (recipients + step) % batch
+    angle = torch.rand(count, generator=generator, device=device) * (2 * torch.pi)
+    reach = spread * torch.rand(count, generator=generator, device=device).sqrt()
+    centres = torch.stack([reach * angle.cos(), reach * angle.sin()], -1)
+    return recipients, donors, centres
+
+
+def with_pasted(
+    vision: torch.Tensor,
+    tactile: torch.Tensor,
+    correspondence: torch.Tensor,
+    share: float,
+    radius_mm: float,
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A batch (vision, tactile, correspondence) with ``share`` of its pairs pasted anew
+    (:func:`paste_pairs`, random recipients, donors and centres) and appended: the pasted pairs
+    keep their recipients' geometry. A batch of one pair, or a share that rounds to none, comes
+    back as it is."""
+    batch = len(vision)
+    count = round(share * batch)
+    if batch < 2 or count == 0:
+        return vision, tactile, correspondence
+    half = FIELD_MM / 2
+    spread = max(GEL_HALF_HEIGHT_MM - radius_mm, 0.0) / half
+    recipients, donors, centres = draw_pastes(batch, count, spread, vision.device, generator)
+    new_vision, new_tactile = paste_pairs(
+        vision,
+        tactile,
+        correspondence,
+        recipients,
+        donors,
+        centres,
+        radius_mm / half,
+        EDGE_MM / half,
+    )
+    return (
+        torch.cat([vision, new_vision]),
+        torch.cat([tactile, new_tactile]),
+        torch.cat([correspondence, correspondence[recipients.to(correspondence.device)]]),
+    )

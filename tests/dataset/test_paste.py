@@ -1,0 +1,135 @@
+"""Pasted pairs: a disc of one pair in both views of another, at the same physical points."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F  # noqa: N812
+
+from dataset.augment import AugmentConfig, apply_numpy, draw_params, pair_correspondence, prescale
+from dataset.paste import EDGE_MM, FIELD_MM, draw_pastes, paste_pairs, pixel_grid, with_pasted
+
+SIZE = 96
+
+
+def _plane(width: int, height: int, mm_per_px: float, phase: float) -> np.ndarray:
+    """A smooth pattern of the plane about the contact, at an image's pixel centres; another
+    ``phase`` is another surface."""
+    xs = (np.arange(width) - (width - 1) / 2) * mm_per_px
+    ys = (np.arange(height) - (height - 1) / 2) * mm_per_px
+    x, y = np.meshgrid(xs, ys)
+    level = 0.5 + 0.2 * np.sin(1.3 * x + 0.4 * y + phase) + 0.2 * np.cos(0.9 * y - 0.5 * x - phase)
+    return np.asarray(level * 255, dtype=np.uint8)
+
+
+def _pairs(phases: list[float]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One pair per surface, each drawn its own turn, flip and shift (no colour): vision
+    (B, 1, S, S), tactile (B, 3, S, S) and their correspondence."""
+    config = AugmentConfig(size=SIZE, color=False, vision_channels=1)
+    visions, touches, geometries = [], [], []
+    for seed, phase in enumerate(phases):
+        camera, camera_mm = prescale(_plane(256, 256, 0.125, phase), 0.125, config)
+        gel = np.repeat(_plane(320, 240, 0.05, phase)[..., None], 3, axis=2)
+        tactile, tactile_mm = prescale(gel, 0.05, config)
+        params = draw_params(np.random.default_rng(seed + 11), config, camera_mm, tactile_mm)
+        vision, touch = apply_numpy(camera, tactile, params, config)
+        height, width = tactile.shape[:2]
+        geometries.append(
+            pair_correspondence(params, config, width * tactile_mm, height * tactile_mm)
+        )
+        visions.append(vision)
+        touches.append(touch)
+    return torch.stack(visions), torch.stack(touches), torch.stack(geometries)
+
+
+def _mm(value: float) -> float:
+    return value / (FIELD_MM / 2)
+
+
+def test_a_pasted_pair_shows_the_donor_in_both_views_at_the_same_points() -> None:
+    vision, tactile, geometry = _pairs([0.0, 1.7, 3.1])
+    recipients, donors = torch.tensor([0, 1, 2]), torch.tensor([1, 2, 0])
+    centres = torch.tensor([[0.1, -0.2], [-0.3, 0.15], [0.0, 0.3]])
+    radius, edge = _mm(2.5), _mm(EDGE_MM)
+    new_vision, new_tactile = paste_pairs(
+        vision, tactile, geometry, recipients, donors, centres, radius, edge
+    )
+    assert new_vision.shape == (3, 1, SIZE, SIZE) and new_tactile.shape == (3, 3, SIZE, SIZE)
+    points = pixel_grid(SIZE, torch.device("cpu"))
+    for k in range(3):
+        distance = (points[..., :2] - centres[k]).norm(dim=-1)
+        inner, outer = distance < radius - edge, distance > radius + edge
+        # the tactile view: the donor's pixels inside the disc, the recipient's outside
+        assert torch.equal(new_tactile[k][:, inner], tactile[donors[k]][:, inner])
+        assert torch.equal(new_tactile[k][:, outer], tactile[recipients[k]][:, outer])
+        # the disc's area, at the view's scale (it lies on both gels here)
+        px_per_mm = SIZE / FIELD_MM
+        weight_one = int(inner.sum())
+        assert weight_one == pytest.approx(math.pi * ((2.5 - EDGE_MM) * px_per_mm) ** 2, rel=0.1)
+        # the vision view: at each tactile point's place, what the new tactile view shows there
+        seen = points @ geometry[recipients[k], 1].T
+        found = F.grid_sample(new_vision[k : k + 1], seen[None], align_corners=False)[0, 0]
+        before = F.grid_sample(vision[k : k + 1], seen[None], align_corners=False)[0, 0]
+        assert float((found - new_tactile[k, 0])[inner].abs().mean()) < 0.015
+        shown = (points @ geometry[k, 0].T).abs().lt(0.95).all(-1) & seen.abs().lt(0.95).all(-1)
+        assert float((found - new_tactile[k, 0])[outer & shown].abs().mean()) < 0.015
+        assert float((before - new_tactile[k, 0])[inner].abs().mean()) > 0.05  # the donor's
+        # the recipient's camera pixels far from the disc are untouched
+        to_tactile = torch.linalg.inv(torch.cat([geometry[k, 1], torch.tensor([[0.0, 0.0, 1.0]])]))
+        there = points @ to_tactile.T  # each vision pixel's tactile-view point
+        untouched = (there[..., :2] - centres[k]).norm(dim=-1) > radius + edge
+        assert torch.equal(new_vision[k][:, untouched], vision[k][:, untouched])
+    assert torch.equal(vision, _pairs([0.0, 1.7, 3.1])[0])  # the batch is not changed
+
+
+def test_the_disc_is_kept_to_where_both_pairs_show_the_gel_and_the_camera_patch() -> None:
+    vision, tactile, geometry = _pairs([0.0, 1.7])
+    points = pixel_grid(SIZE, torch.device("cpu"))
+    on_gel = torch.ones(SIZE, SIZE, dtype=torch.bool)
+    for k in range(2):
+        for view in range(2):
+            on_gel &= (points @ geometry[k, view].T).abs().le(1).all(-1)
+    # a disc over the whole view: wherever either pair misses the gel or the camera patch the
+    # recipient keeps its own pixels (its padding, or the gel the camera does not show)
+    centre = torch.tensor([[0.0, 0.0]])
+    _, new_tactile = paste_pairs(
+        vision, tactile, geometry, torch.tensor([0]), torch.tensor([1]), centre, 1.5, 0.01
+    )
+    off = ~on_gel
+    assert bool(off.any()) and bool(on_gel.any())
+    assert torch.equal(new_tactile[0][:, off], tactile[0][:, off])
+    assert torch.equal(new_tactile[0][:, on_gel], tactile[1][:, on_gel])
+
+
+def test_a_batch_with_pasted_pairs_keeps_its_own_and_appends_the_new() -> None:
+    vision, tactile, geometry = _pairs([0.0, 1.7, 3.1, 4.4])
+    gen = torch.Generator().manual_seed(0)
+    v, t, g = with_pasted(vision, tactile, geometry, 0.5, 2.0, gen)
+    assert v.shape[0] == t.shape[0] == g.shape[0] == 6
+    assert (
+        torch.equal(v[:4], vision) and torch.equal(t[:4], tactile) and torch.equal(g[:4], geometry)
+    )
+    # each new pair is one of the batch's with a disc changed: most of its tactile view is its own
+    for k in range(4, 6):
+        same = [(t[k] == tactile[i]).float().mean().item() for i in range(4)]
+        source = int(np.argmax(same))
+        assert 0.7 < same[source] < 1.0
+        assert torch.equal(g[k], geometry[source])
+    alone = with_pasted(vision[:1], tactile[:1], geometry[:1], 0.5, 2.0)
+    assert alone[0] is not None and alone[0].shape[0] == 1
+    none = with_pasted(vision, tactile, geometry, 0.1, 2.0)  # rounds to no pair
+    assert none[0].shape[0] == 4
+
+
+def test_pastes_draw_distinct_recipients_other_donors_and_centres_in_reach() -> None:
+    gen = torch.Generator().manual_seed(3)
+    recipients, donors, centres = draw_pastes(8, 5, 0.4, torch.device("cpu"), gen)
+    assert len(set(recipients.tolist())) == 5
+    assert bool((recipients != donors).all()) and int(donors.max()) < 8
+    assert float(centres.norm(dim=-1).max()) <= 0.4
+    assert draw_pastes(3, 9, 0.4, torch.device("cpu"), gen)[0].shape == (3,)
+    with pytest.raises(ValueError, match="2 or more"):
+        draw_pastes(1, 1, 0.4, torch.device("cpu"))
