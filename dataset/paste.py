@@ -137,18 +137,39 @@ def draw_pastes(
     return recipients, donors, centres
 
 
+def salient_centres(tactile: torch.Tensor, radius: float, spread: float) -> torch.Tensor:
+    """Where each tactile view shows the most within a disc: (K, 2) normalised centres, within
+    ``spread`` of the view's centre, of the disc of ``radius`` whose pixels deviate most from
+    the view's blur at twice the disc's width (what a knot, a button or a seam's crossing
+    presses into the gel, and not the LED gradient or the overall press)."""
+    size = tactile.shape[-1]
+    disc = max(round(radius * size), 1) | 1  # the disc's diameter in pixels, odd
+    wide = min(2 * disc + 1, size - (1 - size % 2))
+    gray = tactile.float().mean(1, keepdim=True)
+    local = F.avg_pool2d(gray, wide, 1, wide // 2, count_include_pad=False)
+    energy = (gray - local) ** 2
+    for _ in range(2):  # twice: a peaked window, whose maximum is the blob's centre, not a plateau
+        energy = F.avg_pool2d(energy, disc, 1, disc // 2, count_include_pad=False)
+    points = pixel_grid(size, tactile.device)[..., :2]
+    energy = energy[:, 0].masked_fill(points.norm(dim=-1) > spread, -1.0)
+    best = energy.flatten(1).argmax(1)
+    return points.flatten(0, 1)[best]
+
+
 def with_pasted(
     vision: torch.Tensor,
     tactile: torch.Tensor,
     correspondence: torch.Tensor,
     share: float,
     radius_mm: float,
+    salient: bool = False,
     generator: torch.Generator | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """A batch (vision, tactile, correspondence) with ``share`` of its pairs pasted anew
-    (:func:`paste_pairs`, random recipients, donors and centres) and appended: the pasted pairs
-    keep their recipients' geometry. A batch of one pair, or a share that rounds to none, comes
-    back as it is."""
+    (:func:`paste_pairs`, random recipients and donors) and appended: the pasted pairs keep
+    their recipients' geometry. The discs lie at random, or with ``salient`` where each donor's
+    tactile view shows the most (:func:`salient_centres`). A batch of one pair, or a share that
+    rounds to none, comes back as it is."""
     batch = len(vision)
     count = round(share * batch)
     if batch < 2 or count == 0:
@@ -156,6 +177,8 @@ def with_pasted(
     half = FIELD_MM / 2
     spread = max(GEL_HALF_HEIGHT_MM - radius_mm, 0.0) / half
     recipients, donors, centres = draw_pastes(batch, count, spread, vision.device, generator)
+    if salient:
+        centres = salient_centres(tactile[donors], radius_mm / half, spread)
     new_vision, new_tactile = paste_pairs(
         vision,
         tactile,

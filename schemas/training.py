@@ -257,6 +257,12 @@ class LossConfig(BaseModel):
     paste_radius_mm: float = Field(
         2.0, gt=0.0, le=5.0, description="with paste_share: the pasted disc's radius (mm)"
     )
+    paste_from: Literal["random", "salient"] = Field(
+        "random",
+        description="with paste_share: where the disc lies, at random or where the donor's "
+        "tactile view deviates most from its own blur (a knot, a button, a seam's crossing), "
+        "found from the image alone",
+    )
 
     @model_validator(mode="after")
     def _paste_has_no_second_views(self) -> LossConfig:

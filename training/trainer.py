@@ -281,6 +281,7 @@ class ContrastivePhase:
             pair["correspondence"].to(ctx.device, non_blocking=True),
             loss.paste_share,
             loss.paste_radius_mm,
+            salient=loss.paste_from == "salient",
         )
         return {"vision": vision, "tactile": tactile, "correspondence": geometry}
 

@@ -10,7 +10,15 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 
 from dataset.augment import AugmentConfig, apply_numpy, draw_params, pair_correspondence, prescale
-from dataset.paste import EDGE_MM, FIELD_MM, draw_pastes, paste_pairs, pixel_grid, with_pasted
+from dataset.paste import (
+    EDGE_MM,
+    FIELD_MM,
+    draw_pastes,
+    paste_pairs,
+    pixel_grid,
+    salient_centres,
+    with_pasted,
+)
 
 SIZE = 96
 
@@ -133,3 +141,36 @@ def test_pastes_draw_distinct_recipients_other_donors_and_centres_in_reach() -> 
     assert draw_pastes(3, 9, 0.4, torch.device("cpu"), gen)[0].shape == (3,)
     with pytest.raises(ValueError, match="2 or more"):
         draw_pastes(1, 1, 0.4, torch.device("cpu"))
+
+
+def test_salient_centres_find_the_knot_not_the_gradient_or_the_press() -> None:
+    # a contact image with a broad press and an LED-like gradient, and a 3 mm bright disc
+    points = pixel_grid(SIZE, torch.device("cpu"))
+    x, y = points[..., 0], points[..., 1]
+    where = torch.tensor([[0.3, -0.2], [-0.25, 0.1]])
+    views = []
+    for cx, cy in where.tolist():
+        base = 0.5 + 0.15 * x + 0.1 * torch.exp(-(x**2 + y**2) / 0.5)
+        knot = 0.2 * ((x - cx) ** 2 + (y - cy) ** 2 < _mm(1.5) ** 2).float()
+        views.append((base + knot).expand(3, -1, -1))
+    found = salient_centres(torch.stack(views), _mm(2.0), _mm(4.0))
+    assert torch.allclose(found, where, atol=2.5 / SIZE)
+    # beyond the reach the disc is never placed: the nearest point within it instead
+    near = salient_centres(torch.stack(views), _mm(2.0), 0.2)
+    assert float(near.norm(dim=-1).max()) <= 0.2
+
+
+def test_salient_pastes_carry_the_donors_blob_into_the_recipient() -> None:
+    vision, tactile, geometry = _pairs([0.0, 1.7])
+    points = pixel_grid(SIZE, torch.device("cpu"))
+    blob = ((points[..., :2] - torch.tensor([0.2, 0.25])).norm(dim=-1) < _mm(1.2)).float()
+    tactile = tactile.clone()
+    tactile[1] = (tactile[1] + 0.4 * blob).clamp(0, 1)
+    gen = torch.Generator().manual_seed(0)
+    _, t, _ = with_pasted(vision, tactile, geometry, 1.0, 2.0, salient=True, generator=gen)
+    # both pairs were pasted; the one made from pair 0 carries the core of pair 1's blob (the
+    # disc's centre lies within a millimetre of it, on this strongly textured plane)
+    core = (points[..., :2] - torch.tensor([0.2, 0.25])).norm(dim=-1) < _mm(0.6)
+    made = [k for k in (2, 3) if bool((t[k][:, core] == tactile[1][:, core]).all())]
+    assert len(made) == 1
+    assert float((t[made[0]] - tactile[0]).abs().amax(0)[core].min()) > 0.1
