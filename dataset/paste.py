@@ -137,6 +137,15 @@ def draw_pastes(
     return recipients, donors, centres
 
 
+def box_mean(images: torch.Tensor, side: int) -> torch.Tensor:
+    """The mean over a ``side`` x ``side`` square about each pixel (odd ``side``), within the
+    image: two 1-D passes, exact (the in-image count is the product of the two axes' counts)
+    and ``side`` times cheaper than the square pool."""
+    half = side // 2
+    rows = F.avg_pool2d(images, (1, side), 1, (0, half), count_include_pad=False)
+    return F.avg_pool2d(rows, (side, 1), 1, (half, 0), count_include_pad=False)
+
+
 def salient_centres(tactile: torch.Tensor, radius: float, spread: float) -> torch.Tensor:
     """Where each tactile view shows the most within a disc: (K, 2) normalised centres, within
     ``spread`` of the view's centre, of the disc of ``radius`` whose pixels deviate most from
@@ -146,10 +155,9 @@ def salient_centres(tactile: torch.Tensor, radius: float, spread: float) -> torc
     disc = max(round(radius * size), 1) | 1  # the disc's diameter in pixels, odd
     wide = min(2 * disc + 1, size - (1 - size % 2))
     gray = tactile.float().mean(1, keepdim=True)
-    local = F.avg_pool2d(gray, wide, 1, wide // 2, count_include_pad=False)
-    energy = (gray - local) ** 2
+    energy = (gray - box_mean(gray, wide)) ** 2
     for _ in range(2):  # twice: a peaked window, whose maximum is the blob's centre, not a plateau
-        energy = F.avg_pool2d(energy, disc, 1, disc // 2, count_include_pad=False)
+        energy = box_mean(energy, disc)
     points = pixel_grid(size, tactile.device)[..., :2]
     energy = energy[:, 0].masked_fill(points.norm(dim=-1) > spread, -1.0)
     best = energy.flatten(1).argmax(1)

@@ -13,6 +13,7 @@ from dataset.augment import AugmentConfig, apply_numpy, draw_params, pair_corres
 from dataset.paste import (
     EDGE_MM,
     FIELD_MM,
+    box_mean,
     draw_pastes,
     paste_pairs,
     pixel_grid,
@@ -174,3 +175,9 @@ def test_salient_pastes_carry_the_donors_blob_into_the_recipient() -> None:
     made = [k for k in (2, 3) if bool((t[k][:, core] == tactile[1][:, core]).all())]
     assert len(made) == 1
     assert float((t[made[0]] - tactile[0]).abs().amax(0)[core].min()) > 0.1
+
+
+def test_the_separable_box_mean_is_the_square_one() -> None:
+    images = torch.rand(2, 1, 40, 40, generator=torch.Generator().manual_seed(0))
+    square = F.avg_pool2d(images, 11, 1, 5, count_include_pad=False)
+    assert torch.allclose(box_mean(images, 11), square, atol=1e-6)
