@@ -170,6 +170,7 @@ def with_pasted(
     correspondence: torch.Tensor,
     share: float,
     radius_mm: float,
+    *,
     salient: bool = False,
     generator: torch.Generator | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -116,7 +116,7 @@ def test_the_disc_is_kept_to_where_both_pairs_show_the_gel_and_the_camera_patch(
 def test_a_batch_with_pasted_pairs_keeps_its_own_and_appends_the_new() -> None:
     vision, tactile, geometry = _pairs([0.0, 1.7, 3.1, 4.4])
     gen = torch.Generator().manual_seed(0)
-    v, t, g = with_pasted(vision, tactile, geometry, 0.5, 2.0, gen)
+    v, t, g = with_pasted(vision, tactile, geometry, 0.5, 2.0, generator=gen)
     assert v.shape[0] == t.shape[0] == g.shape[0] == 6
     assert (
         torch.equal(v[:4], vision) and torch.equal(t[:4], tactile) and torch.equal(g[:4], geometry)
