@@ -640,6 +640,16 @@ def _second_view(
     return _jitter_numpy(out, p["color"], p["order"])
 
 
+def normalised_grid(height: int, width: int, device: torch.device) -> torch.Tensor:
+    """The pixel (or feature-map cell) centres of an h x w image in its normalised coordinates
+    (``align_corners=False``, as the views are warped), as homogeneous (h, w, 3) x, y, 1: the
+    points :func:`pair_correspondence`'s maps take."""
+    ys = (torch.arange(height, device=device, dtype=torch.float32) * 2 + 1) / height - 1
+    xs = (torch.arange(width, device=device, dtype=torch.float32) * 2 + 1) / width - 1
+    y, x = torch.meshgrid(ys, xs, indexing="ij")
+    return torch.stack([x, y, torch.ones_like(x)], -1)
+
+
 def pair_correspondence(
     params: Params, config: AugmentConfig, tactile_w_mm: float, tactile_h_mm: float
 ) -> torch.Tensor:

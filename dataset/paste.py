@@ -20,21 +20,13 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F  # noqa: N812  (torch's conventional alias)
 
-from dataset.augment import AugmentConfig
+from dataset.augment import AugmentConfig, normalised_grid
 
 FIELD_MM = AugmentConfig().field_mm  # both views' side
 # discs are centred within this of the view's centre, less their radius: the 16 x 12 mm DIGIT
 # gel's half-height, so that they lie on the gel at any turn (the rest is clipped)
 GEL_HALF_HEIGHT_MM = 6.0
 EDGE_MM = 0.5  # the disc's rim, a linear blend
-
-
-def pixel_grid(size: int, device: torch.device) -> torch.Tensor:
-    """A square view's pixel centres in normalised coordinates (``align_corners=False``), as
-    homogeneous (size, size, 3) x, y, 1."""
-    axis = (torch.arange(size, device=device, dtype=torch.float32) * 2 + 1) / size - 1
-    y, x = torch.meshgrid(axis, axis, indexing="ij")
-    return torch.stack([x, y, torch.ones_like(x)], -1)
 
 
 def _inverse(affine: torch.Tensor) -> torch.Tensor:
@@ -98,12 +90,16 @@ def paste_pairs(
     into, come_from = geometry[recipients], geometry[donors]
     centres = centres.to(tactile.device, torch.float32)
 
-    t_points = pixel_grid(tactile.shape[-1], tactile.device).expand(len(recipients), -1, -1, -1)
+    t_points = normalised_grid(tactile.shape[-2], tactile.shape[-1], tactile.device).expand(
+        len(recipients), -1, -1, -1
+    )
     t_weight = patch_weight(t_points, centres, radius, edge, into, come_from).unsqueeze(1)
     new_tactile = torch.lerp(tactile[recipients], tactile[donors], t_weight.to(tactile.dtype))
 
     # each recipient vision pixel -> its tactile-view point -> the donor's vision pixel there
-    v_points = pixel_grid(vision.shape[-1], vision.device).expand(len(recipients), -1, -1, -1)
+    v_points = normalised_grid(vision.shape[-2], vision.shape[-1], vision.device).expand(
+        len(recipients), -1, -1, -1
+    )
     to_tactile = _inverse(into[:, 1])
     t_of_v = _apply(to_tactile, v_points)
     t_of_v_h = torch.cat([t_of_v, torch.ones_like(t_of_v[..., :1])], -1)
@@ -158,7 +154,7 @@ def salient_centres(tactile: torch.Tensor, radius: float, spread: float) -> torc
     energy = (gray - box_mean(gray, wide)) ** 2
     for _ in range(2):  # twice: a peaked window, whose maximum is the blob's centre, not a plateau
         energy = box_mean(energy, disc)
-    points = pixel_grid(size, tactile.device)[..., :2]
+    points = normalised_grid(size, size, tactile.device)[..., :2]
     energy = energy[:, 0].masked_fill(points.norm(dim=-1) > spread, -1.0)
     best = energy.flatten(1).argmax(1)
     return points.flatten(0, 1)[best]

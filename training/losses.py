@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import nn
 
+from dataset.augment import normalised_grid
 from schemas.training import LossConfig
 
 
@@ -63,15 +64,6 @@ def queued_info_nce(
     return loss
 
 
-def cell_grid(height: int, width: int, device: torch.device) -> torch.Tensor:
-    """The centres of an h x w feature map's cells in the image's normalised coordinates
-    (``align_corners=False``, as the views were warped), as homogeneous (h * w, 3) rows x, y, 1."""
-    ys = (torch.arange(height, device=device) * 2 + 1) / height - 1
-    xs = (torch.arange(width, device=device) * 2 + 1) / width - 1
-    y, x = torch.meshgrid(ys, xs, indexing="ij")
-    return torch.stack([x.flatten(), y.flatten(), torch.ones_like(x.flatten())], -1)
-
-
 def dense_info_nce(
     vision_map: torch.Tensor,
     tactile_map: torch.Tensor,
@@ -91,7 +83,7 @@ def dense_info_nce(
     usable.
     """
     height, width = tactile_map.shape[-2:]
-    grid = cell_grid(height, width, tactile_map.device)  # (hw, 3)
+    grid = normalised_grid(height, width, tactile_map.device).flatten(0, 1)  # (hw, 3)
     geometry = correspondence.to(tactile_map.device, torch.float32)
     on_gel = (torch.einsum("nk,bjk->bnj", grid, geometry[:, 0]).abs() <= 1).all(-1)
     seen_at = torch.einsum("nk,bjk->bnj", grid, geometry[:, 1])  # (B, hw, 2)

@@ -222,7 +222,6 @@ class ContrastivePhase:
     init_weights: bool = True  # False: a parent's weights follow (no pretrained load, no notice)
     momentum: MomentumKeys | None = field(default=None, init=False)  # MoCo's, with a queue
     dense: bool = field(default=False, init=False)  # the dense cross-modal term is on
-    paste: bool = field(default=False, init=False)  # pasted pairs join each batch
 
     def __post_init__(self) -> None:
         vision, tactile = build_encoders(self.config.encoder, self.init_weights)
@@ -231,7 +230,6 @@ class ContrastivePhase:
         loss = self.config.loss
         self.own_self_head = {m: loss.self_head(m) > 0 for m in encoders}
         self.dense = loss.dense_weight > 0
-        self.paste = loss.paste_share > 0
         for modality, encoder in encoders.items():
             if self.own_self_head[modality] or self.dense:
                 encoder.trunk_and_head()  # refuses, now, a backbone without pooled features
@@ -250,7 +248,7 @@ class ContrastivePhase:
                 f"[training.loss] {option} is set but the batch carries no 'correspondence' "
                 "(where each tactile point lies in the vision view): the dataset must give it"
             )
-        if self.paste:
+        if self.config.loss.paste_share > 0:
             pair = self._with_pasted(pair, ctx)
         correspondence = pair.get("correspondence")
         v, v2, v_pooled, v_map = self._embed(

@@ -9,14 +9,20 @@ import pytest
 import torch
 import torch.nn.functional as F  # noqa: N812
 
-from dataset.augment import AugmentConfig, apply_numpy, draw_params, pair_correspondence, prescale
+from dataset.augment import (
+    AugmentConfig,
+    apply_numpy,
+    draw_params,
+    normalised_grid,
+    pair_correspondence,
+    prescale,
+)
 from dataset.paste import (
     EDGE_MM,
     FIELD_MM,
     box_mean,
     draw_pastes,
     paste_pairs,
-    pixel_grid,
     salient_centres,
     with_pasted,
 )
@@ -67,7 +73,7 @@ def test_a_pasted_pair_shows_the_donor_in_both_views_at_the_same_points() -> Non
         vision, tactile, geometry, recipients, donors, centres, radius, edge
     )
     assert new_vision.shape == (3, 1, SIZE, SIZE) and new_tactile.shape == (3, 3, SIZE, SIZE)
-    points = pixel_grid(SIZE, torch.device("cpu"))
+    points = normalised_grid(SIZE, SIZE, torch.device("cpu"))
     for k in range(3):
         distance = (points[..., :2] - centres[k]).norm(dim=-1)
         inner, outer = distance < radius - edge, distance > radius + edge
@@ -96,7 +102,7 @@ def test_a_pasted_pair_shows_the_donor_in_both_views_at_the_same_points() -> Non
 
 def test_the_disc_is_kept_to_where_both_pairs_show_the_gel_and_the_camera_patch() -> None:
     vision, tactile, geometry = _pairs([0.0, 1.7])
-    points = pixel_grid(SIZE, torch.device("cpu"))
+    points = normalised_grid(SIZE, SIZE, torch.device("cpu"))
     on_gel = torch.ones(SIZE, SIZE, dtype=torch.bool)
     for k in range(2):
         for view in range(2):
@@ -146,7 +152,7 @@ def test_pastes_draw_distinct_recipients_other_donors_and_centres_in_reach() -> 
 
 def test_salient_centres_find_the_knot_not_the_gradient_or_the_press() -> None:
     # a contact image with a broad press and an LED-like gradient, and a 3 mm bright disc
-    points = pixel_grid(SIZE, torch.device("cpu"))
+    points = normalised_grid(SIZE, SIZE, torch.device("cpu"))
     x, y = points[..., 0], points[..., 1]
     where = torch.tensor([[0.3, -0.2], [-0.25, 0.1]])
     views = []
@@ -163,7 +169,7 @@ def test_salient_centres_find_the_knot_not_the_gradient_or_the_press() -> None:
 
 def test_salient_pastes_carry_the_donors_blob_into_the_recipient() -> None:
     vision, tactile, geometry = _pairs([0.0, 1.7])
-    points = pixel_grid(SIZE, torch.device("cpu"))
+    points = normalised_grid(SIZE, SIZE, torch.device("cpu"))
     blob = ((points[..., :2] - torch.tensor([0.2, 0.25])).norm(dim=-1) < _mm(1.2)).float()
     tactile = tactile.clone()
     tactile[1] = (tactile[1] + 0.4 * blob).clamp(0, 1)
