@@ -13,12 +13,19 @@ Batched torch on the device, after the views are made (CPU or GPU alike): the ta
 the donor's pixels at the same view coordinates; the vision view takes the donor's vision
 pixels at the same physical points, one affine resample per pair (the two views' turns and
 flips differ). The disc is kept to where both pairs' views show the gel and the camera patch.
+
+What the disc carries is the donor's pixels (``"patch"``: its weave and thread come along, so the
+pasted pair is told apart by a foreign surface), or with ``"relief"`` only the donor's relief,
+the band between :data:`RELIEF_FINE_MM` and the disc's radius, added to the recipient's own
+pixels: a knot's ring or a button's rim laid on the recipient's weave, which is what a knot on
+its thread is and what a patch of another surface never shows.
 """
 
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F  # noqa: N812  (torch's conventional alias)
+from torchvision.transforms.v2.functional import gaussian_blur
 
 from dataset.augment import AugmentConfig, normalised_grid
 
@@ -27,6 +34,9 @@ FIELD_MM = AugmentConfig().field_mm  # both views' side
 # gel's half-height, so that they lie on the gel at any turn (the rest is clipped)
 GEL_HALF_HEIGHT_MM = 6.0
 EDGE_MM = 0.5  # the disc's rim, a linear blend
+# relief's fine scale (a Gaussian sigma): the sim's and the real fabrics' weave, knit and felt
+# periods (0.5-1.5 mm) fall below it, so a relief carries a knot or a rim and not its cloth
+RELIEF_FINE_MM = 0.5
 
 
 def _inverse(affine: torch.Tensor) -> torch.Tensor:
@@ -68,6 +78,34 @@ def patch_weight(
     return weight
 
 
+def _blur(images: torch.Tensor, sigma_px: float) -> torch.Tensor:
+    half = min(max(round(3 * sigma_px), 1), min(images.shape[-2:]) - 1)
+    blurred: torch.Tensor = gaussian_blur(images, [2 * half + 1] * 2, [sigma_px] * 2)
+    return blurred
+
+
+def relief(
+    images: torch.Tensor, fine: float, coarse: float, shown: torch.Tensor | None = None
+) -> torch.Tensor:
+    """The band of (N, C, H, W) ``images`` between two Gaussian sigmas (normalised: the view's
+    half side is 1): the blur at ``fine`` less the blur at ``coarse``, without the weave below
+    ``fine`` or the shading and the overall press above ``coarse``. With ``shown`` (N, H, W),
+    the blurs are of the shown pixels alone (normalised convolution), so that the padding
+    beside a turned gel does not enter the band as a rim."""
+    half_px = images.shape[-1] / 2
+    float_images = images.float()
+    if shown is None:
+        band = _blur(float_images, fine * half_px) - _blur(float_images, coarse * half_px)
+        return band.to(images.dtype)
+    weight = shown.to(torch.float32).unsqueeze(1)
+    masked = float_images * weight
+    levels = []
+    for sigma in (fine, coarse):
+        cover = _blur(weight, sigma * half_px).clamp_min(1e-3)
+        levels.append(_blur(masked, sigma * half_px) / cover)
+    return ((levels[0] - levels[1]) * weight).to(images.dtype)
+
+
 def paste_pairs(
     vision: torch.Tensor,
     tactile: torch.Tensor,
@@ -77,14 +115,17 @@ def paste_pairs(
     centres: torch.Tensor,
     radius: float,
     edge: float,
+    *,
+    relief_fine: float | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """New views: each recipient pair with a disc of its donor pasted into both images.
 
     ``vision`` (B, C, S, S), ``tactile`` (B, 3, S, S) and ``correspondence`` (B, 2, 2, 3) are a
     batch's views and geometry; ``recipients`` and ``donors`` (K,) index it; ``centres`` (K, 2)
-    are the discs' centres in the tactile view's normalised coordinates. Returns the K new
-    vision and tactile views (the recipients' correspondence is theirs too). The batch is not
-    changed.
+    are the discs' centres in the tactile view's normalised coordinates. With ``relief_fine``
+    (normalised) the disc adds the donor's :func:`relief` between it and ``radius`` to the
+    recipient's pixels instead of replacing them. Returns the K new vision and tactile views
+    (the recipients' correspondence is theirs too). The batch is not changed.
     """
     geometry = correspondence.to(tactile.device, torch.float32)
     into, come_from = geometry[recipients], geometry[donors]
@@ -94,7 +135,12 @@ def paste_pairs(
         len(recipients), -1, -1, -1
     )
     t_weight = patch_weight(t_points, centres, radius, edge, into, come_from).unsqueeze(1)
-    new_tactile = torch.lerp(tactile[recipients], tactile[donors], t_weight.to(tactile.dtype))
+    t_donor, v_donor = tactile[donors], vision[donors]
+    if relief_fine is not None:
+        on_gel = _inside(_apply(come_from[:, 0], t_points))
+        t_donor = relief(t_donor, relief_fine, radius, on_gel)
+        v_donor = relief(v_donor, relief_fine, radius)
+    new_tactile = _blend(tactile[recipients], t_donor, t_weight, relief_fine is not None)
 
     # each recipient vision pixel -> its tactile-view point -> the donor's vision pixel there
     v_points = normalised_grid(vision.shape[-2], vision.shape[-1], vision.device).expand(
@@ -106,10 +152,18 @@ def paste_pairs(
     v_weight = patch_weight(t_of_v_h, centres, radius, edge, into, come_from).unsqueeze(1)
     donor_at = _apply(come_from[:, 1], t_of_v_h)
     donor_vision = F.grid_sample(
-        vision[donors].float(), donor_at, mode="bilinear", align_corners=False
+        v_donor.float(), donor_at, mode="bilinear", align_corners=False
     ).to(vision.dtype)
-    new_vision = torch.lerp(vision[recipients], donor_vision, v_weight.to(vision.dtype))
+    new_vision = _blend(vision[recipients], donor_vision, v_weight, relief_fine is not None)
     return new_vision, new_tactile
+
+
+def _blend(
+    recipient: torch.Tensor, donor: torch.Tensor, weight: torch.Tensor, add: bool
+) -> torch.Tensor:
+    """The recipient with ``weight`` of the donor: in place of its own pixels, or added."""
+    weight = weight.to(recipient.dtype)
+    return recipient + weight * donor if add else torch.lerp(recipient, donor, weight)
 
 
 def draw_pastes(
@@ -168,13 +222,16 @@ def with_pasted(
     radius_mm: float,
     *,
     salient: bool = False,
+    relief_only: bool = False,
     generator: torch.Generator | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """A batch (vision, tactile, correspondence) with ``share`` of its pairs pasted anew
     (:func:`paste_pairs`, random recipients and donors) and appended: the pasted pairs keep
     their recipients' geometry. The discs lie at random, or with ``salient`` where each donor's
-    tactile view shows the most (:func:`salient_centres`). A batch of one pair, or a share that
-    rounds to none, comes back as it is."""
+    tactile view shows the most (:func:`salient_centres`, of the relief alone with
+    ``relief_only``); they carry the donor's pixels, or with ``relief_only`` its relief alone
+    (from :data:`RELIEF_FINE_MM` to the radius) on the recipient's own. A batch of one pair, or
+    a share that rounds to none, comes back as it is."""
     batch = len(vision)
     count = round(share * batch)
     if batch < 2 or count == 0:
@@ -182,8 +239,15 @@ def with_pasted(
     half = FIELD_MM / 2
     spread = max(GEL_HALF_HEIGHT_MM - radius_mm, 0.0) / half
     recipients, donors, centres = draw_pastes(batch, count, spread, vision.device, generator)
+    fine = RELIEF_FINE_MM / half if relief_only else None
     if salient:
-        centres = salient_centres(tactile[donors], radius_mm / half, spread)
+        shown = tactile[donors]
+        if fine is not None:  # the weave's fine deviations would outshine a knot's ring
+            points = normalised_grid(shown.shape[-2], shown.shape[-1], shown.device)
+            geometry = correspondence.to(shown.device, torch.float32)[donors, 0]
+            on_gel = _inside(_apply(geometry, points.expand(len(donors), -1, -1, -1)))
+            shown = relief(shown, fine, radius_mm / half, on_gel)
+        centres = salient_centres(shown, radius_mm / half, spread)
     new_vision, new_tactile = paste_pairs(
         vision,
         tactile,
@@ -193,6 +257,7 @@ def with_pasted(
         centres,
         radius_mm / half,
         EDGE_MM / half,
+        relief_fine=fine,
     )
     return (
         torch.cat([vision, new_vision]),

@@ -263,6 +263,12 @@ class LossConfig(BaseModel):
         "tactile view deviates most from its own blur (a knot, a button, a seam's crossing), "
         "found from the image alone",
     )
+    paste_content: Literal["patch", "relief"] = Field(
+        "patch",
+        description="with paste_share: what the disc carries, the donor's pixels ('patch': its "
+        "weave and thread come along) or only its relief between 0.5 mm and the radius added "
+        "to the recipient's own pixels ('relief': a knot's ring on the recipient's weave)",
+    )
 
     @model_validator(mode="after")
     def _paste_has_no_second_views(self) -> LossConfig:

@@ -280,6 +280,7 @@ class ContrastivePhase:
             loss.paste_share,
             loss.paste_radius_mm,
             salient=loss.paste_from == "salient",
+            relief_only=loss.paste_content == "relief",
         )
         return {"vision": vision, "tactile": tactile, "correspondence": geometry}
 

@@ -20,9 +20,11 @@ from dataset.augment import (
 from dataset.paste import (
     EDGE_MM,
     FIELD_MM,
+    RELIEF_FINE_MM,
     box_mean,
     draw_pastes,
     paste_pairs,
+    relief,
     salient_centres,
     with_pasted,
 )
@@ -187,3 +189,64 @@ def test_the_separable_box_mean_is_the_square_one() -> None:
     images = torch.rand(2, 1, 40, 40, generator=torch.Generator().manual_seed(0))
     square = F.avg_pool2d(images, 11, 1, 5, count_include_pad=False)
     assert torch.allclose(box_mean(images, 11), square, atol=1e-6)
+
+
+def _weave(period_px: int = 4) -> torch.Tensor:
+    """A fine checker (0.67 mm at 96 px): weave, which a relief leaves behind."""
+    rows = torch.arange(SIZE)[:, None] // (period_px // 2)
+    cols = torch.arange(SIZE)[None, :] // (period_px // 2)
+    return ((rows + cols) % 2).float() - 0.5
+
+
+def test_a_relief_paste_adds_the_donors_band_alone_to_the_recipients_own_pixels() -> None:
+    vision, tactile, geometry = _pairs([0.0, 1.7, 3.1])
+    tactile = tactile + 0.1 * _weave()  # every gel shows a fine weave on its smooth surface
+    recipients, donors = torch.tensor([0, 1, 2]), torch.tensor([1, 2, 0])
+    centres = torch.tensor([[0.1, -0.2], [-0.3, 0.15], [0.0, 0.3]])
+    radius, edge, fine = _mm(2.5), _mm(EDGE_MM), _mm(RELIEF_FINE_MM)
+    new_vision, new_tactile = paste_pairs(
+        vision, tactile, geometry, recipients, donors, centres, radius, edge, relief_fine=fine
+    )
+    points = normalised_grid(SIZE, SIZE, torch.device("cpu"))
+    on_gel = (points @ geometry[donors, 0].transpose(1, 2)[:, None]).abs().le(1).all(-1)
+    band = relief(tactile[donors], fine, radius, on_gel)
+    weave = _weave()
+    for k in range(3):
+        distance = (points[..., :2] - centres[k]).norm(dim=-1)
+        inner, outer = distance < radius - edge, distance > radius + edge
+        added = new_tactile[k] - tactile[recipients[k]]
+        # inside the disc the recipient's own pixels (its weave too) plus the donor's band
+        assert torch.allclose(added[:, inner], band[k][:, inner], atol=1e-5)
+        assert torch.equal(new_tactile[k][:, outer], tactile[recipients[k]][:, outer])
+        # the band is the donor's surface, not its weave: none of the checker comes along
+        assert float(band[k][:, inner].abs().mean()) > 0.02
+        carried = float((0.1 * weave * weave)[inner].mean())  # had the checker come along
+        assert abs(float((added[0][inner] * weave[inner]).mean())) < 0.1 * carried
+        # the camera view gains the same band at the same physical points
+        seen = points @ geometry[recipients[k], 1].T
+        gained = (new_vision - vision[recipients])[k : k + 1]
+        gained = F.grid_sample(gained, seen[None], align_corners=False)[0, 0]
+        assert float((gained - added[0])[inner].abs().mean()) < 0.2 * float(
+            added[0][inner].abs().mean()
+        )
+
+
+def test_the_relief_of_a_view_keeps_a_knot_and_drops_the_weave_and_the_gradient() -> None:
+    points = normalised_grid(SIZE, SIZE, torch.device("cpu"))
+    x, y = points[..., 0], points[..., 1]
+    knot = ((x - 0.3) ** 2 + (y + 0.2) ** 2 < _mm(1.5) ** 2).float()
+    view = (0.5 + 0.3 * x + 0.1 * knot + 0.1 * _weave()).expand(1, 3, -1, -1)
+    band = relief(view, _mm(RELIEF_FINE_MM), _mm(2.0))[0, 0]
+    assert float(band[knot > 0].mean()) > 0.03  # the knot stands out
+    assert abs(float((band * _weave()).mean())) < 0.1 * 0.1 * 0.25  # the weave is gone
+    far = (points[..., :2] - torch.tensor([0.3, -0.2])).norm(dim=-1) > _mm(6.0)
+    inside = points[..., :2].abs().amax(-1) < 0.6  # away from the view's border
+    assert float(band[far & inside].abs().max()) < 0.005  # so is the gradient
+    # where the salient disc of a relief lies: on the knot, not on a patch of coarser weave
+    # that the raw view's deviations favour
+    coarse = 0.25 * _weave(8) * ((x + 0.3) ** 2 + (y - 0.2) ** 2 < _mm(2.5) ** 2).float()
+    busy = view + coarse
+    raw = salient_centres(busy, _mm(2.0), _mm(4.0))
+    found = salient_centres(relief(busy, _mm(RELIEF_FINE_MM), _mm(2.0)), _mm(2.0), _mm(4.0))
+    assert torch.allclose(found, torch.tensor([[0.3, -0.2]]), atol=3 / SIZE)
+    assert float((raw - torch.tensor([0.3, -0.2])).norm()) > _mm(2.0)

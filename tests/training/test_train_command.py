@@ -561,6 +561,34 @@ def test_pasted_pairs_join_each_batch_as_pairs_of_their_own(collected: Path) -> 
         phase.loss({k: batch[k] for k in ("vision", "tactile")}, phase.networks, ctx)
 
 
+def test_the_trainer_pastes_what_the_config_names(collected: Path) -> None:
+    import torch
+    from torch.utils.data import default_collate
+
+    from dataset.paste import with_pasted
+    from schemas.config import validate_config
+    from schemas.training import TrainingConfig
+    from training.data import build_training_data, dataset_version
+    from training.distributed import init_distributed
+    from training.trainer import ContrastivePhase
+
+    loss = {"paste_share": 0.5, "paste_from": "salient", "paste_content": "relief"}
+    settings = {"encoder": {"backbone": "tiny", "input_size": 32}, "loss": loss}
+    config = validate_config(TrainingConfig, settings)
+    built = build_training_data(config, collected, dataset_version(collected))
+    batch = default_collate([built.data.pairs_train[k] for k in range(6)])
+    phase, ctx = ContrastivePhase(config), init_distributed()
+    views = (batch["vision"], batch["tactile"], batch["correspondence"])
+    torch.manual_seed(0)
+    pasted = phase._with_pasted(batch, ctx)
+    torch.manual_seed(0)
+    relief = with_pasted(*views, 0.5, 2.0, salient=True, relief_only=True)
+    torch.manual_seed(0)
+    patch = with_pasted(*views, 0.5, 2.0, salient=True)
+    assert torch.equal(pasted["tactile"], relief[1]) and torch.equal(pasted["vision"], relief[0])
+    assert not torch.equal(relief[1], patch[1])
+
+
 def test_the_self_term_on_its_own_head_trains_head_and_trunk_not_the_published_layer(
     collected: Path,
 ) -> None:
