@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F  # noqa: N812  (torch's conventional alias)
-from torchvision.transforms.v2.functional import gaussian_blur
 
 from dataset.augment import AugmentConfig, normalised_grid
 
@@ -78,10 +77,19 @@ def patch_weight(
     return weight
 
 
-def _blur(images: torch.Tensor, sigma_px: float) -> torch.Tensor:
+def separable_blur(images: torch.Tensor, sigma_px: float) -> torch.Tensor:
+    """A Gaussian blur of (N, C, H, W) ``images`` as two 1-D passes with reflected borders, as
+    torchvision's ``gaussian_blur`` pads, at a cost linear in the kernel (its 2-D kernel costs
+    the square: 73 x 73 taps for the 2 mm band at 96 px)."""
     half = min(max(round(3 * sigma_px), 1), min(images.shape[-2:]) - 1)
-    blurred: torch.Tensor = gaussian_blur(images, [2 * half + 1] * 2, [sigma_px] * 2)
-    return blurred
+    taps = torch.arange(-half, half + 1, device=images.device, dtype=images.dtype)
+    kernel = torch.exp(-0.5 * (taps / sigma_px) ** 2)
+    kernel = kernel / kernel.sum()
+    n, c, h, w = images.shape
+    flat = images.reshape(n * c, 1, h, w)
+    flat = F.conv2d(F.pad(flat, (half, half, 0, 0), mode="reflect"), kernel.view(1, 1, 1, -1))
+    flat = F.conv2d(F.pad(flat, (0, 0, half, half), mode="reflect"), kernel.view(1, 1, -1, 1))
+    return flat.reshape(n, c, h, w)
 
 
 def relief(
@@ -95,15 +103,35 @@ def relief(
     half_px = images.shape[-1] / 2
     float_images = images.float()
     if shown is None:
-        band = _blur(float_images, fine * half_px) - _blur(float_images, coarse * half_px)
+        band = separable_blur(float_images, fine * half_px) - separable_blur(
+            float_images, coarse * half_px
+        )
         return band.to(images.dtype)
     weight = shown.to(torch.float32).unsqueeze(1)
     masked = float_images * weight
     levels = []
     for sigma in (fine, coarse):
-        cover = _blur(weight, sigma * half_px).clamp_min(1e-3)
-        levels.append(_blur(masked, sigma * half_px) / cover)
+        cover = separable_blur(weight, sigma * half_px).clamp_min(1e-3)
+        levels.append(separable_blur(masked, sigma * half_px) / cover)
     return ((levels[0] - levels[1]) * weight).to(images.dtype)
+
+
+def donor_reliefs(
+    vision: torch.Tensor,
+    tactile: torch.Tensor,
+    correspondence: torch.Tensor,
+    donors: torch.Tensor,
+    fine: float,
+    coarse: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The donors' :func:`relief` in both views, (K, C, S, S) each: the tactile one over the
+    gel alone (where its view shows it, by the pair's geometry), the vision one over the whole
+    view (the camera patch fills it)."""
+    t_donor = tactile[donors]
+    points = normalised_grid(t_donor.shape[-2], t_donor.shape[-1], t_donor.device)
+    geometry = correspondence.to(t_donor.device, torch.float32)[donors, 0]
+    on_gel = _inside(_apply(geometry, points.expand(len(donors), -1, -1, -1)))
+    return relief(vision[donors], fine, coarse), relief(t_donor, fine, coarse, on_gel)
 
 
 def paste_pairs(
@@ -116,14 +144,14 @@ def paste_pairs(
     radius: float,
     edge: float,
     *,
-    relief_fine: float | None = None,
+    reliefs: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """New views: each recipient pair with a disc of its donor pasted into both images.
 
     ``vision`` (B, C, S, S), ``tactile`` (B, 3, S, S) and ``correspondence`` (B, 2, 2, 3) are a
     batch's views and geometry; ``recipients`` and ``donors`` (K,) index it; ``centres`` (K, 2)
-    are the discs' centres in the tactile view's normalised coordinates. With ``relief_fine``
-    (normalised) the disc adds the donor's :func:`relief` between it and ``radius`` to the
+    are the discs' centres in the tactile view's normalised coordinates. With ``reliefs``, the
+    donors' vision and tactile reliefs (:func:`donor_reliefs`), the disc adds them to the
     recipient's pixels instead of replacing them. Returns the K new vision and tactile views
     (the recipients' correspondence is theirs too). The batch is not changed.
     """
@@ -135,12 +163,8 @@ def paste_pairs(
         len(recipients), -1, -1, -1
     )
     t_weight = patch_weight(t_points, centres, radius, edge, into, come_from).unsqueeze(1)
-    t_donor, v_donor = tactile[donors], vision[donors]
-    if relief_fine is not None:
-        on_gel = _inside(_apply(come_from[:, 0], t_points))
-        t_donor = relief(t_donor, relief_fine, radius, on_gel)
-        v_donor = relief(v_donor, relief_fine, radius)
-    new_tactile = _blend(tactile[recipients], t_donor, t_weight, relief_fine is not None)
+    v_donor, t_donor = (vision[donors], tactile[donors]) if reliefs is None else reliefs
+    new_tactile = _blend(tactile[recipients], t_donor, t_weight, reliefs is not None)
 
     # each recipient vision pixel -> its tactile-view point -> the donor's vision pixel there
     v_points = normalised_grid(vision.shape[-2], vision.shape[-1], vision.device).expand(
@@ -154,7 +178,7 @@ def paste_pairs(
     donor_vision = F.grid_sample(
         v_donor.float(), donor_at, mode="bilinear", align_corners=False
     ).to(vision.dtype)
-    new_vision = _blend(vision[recipients], donor_vision, v_weight, relief_fine is not None)
+    new_vision = _blend(vision[recipients], donor_vision, v_weight, reliefs is not None)
     return new_vision, new_tactile
 
 
@@ -239,14 +263,12 @@ def with_pasted(
     half = FIELD_MM / 2
     spread = max(GEL_HALF_HEIGHT_MM - radius_mm, 0.0) / half
     recipients, donors, centres = draw_pastes(batch, count, spread, vision.device, generator)
-    fine = RELIEF_FINE_MM / half if relief_only else None
-    if salient:
-        shown = tactile[donors]
-        if fine is not None:  # the weave's fine deviations would outshine a knot's ring
-            points = normalised_grid(shown.shape[-2], shown.shape[-1], shown.device)
-            geometry = correspondence.to(shown.device, torch.float32)[donors, 0]
-            on_gel = _inside(_apply(geometry, points.expand(len(donors), -1, -1, -1)))
-            shown = relief(shown, fine, radius_mm / half, on_gel)
+    reliefs = None
+    if relief_only:
+        fine = RELIEF_FINE_MM / half
+        reliefs = donor_reliefs(vision, tactile, correspondence, donors, fine, radius_mm / half)
+    if salient:  # of the relief itself: the weave's fine deviations would outshine a knot's ring
+        shown = tactile[donors] if reliefs is None else reliefs[1]
         centres = salient_centres(shown, radius_mm / half, spread)
     new_vision, new_tactile = paste_pairs(
         vision,
@@ -257,7 +279,7 @@ def with_pasted(
         centres,
         radius_mm / half,
         EDGE_MM / half,
-        relief_fine=fine,
+        reliefs=reliefs,
     )
     return (
         torch.cat([vision, new_vision]),

@@ -22,6 +22,7 @@ from dataset.paste import (
     FIELD_MM,
     RELIEF_FINE_MM,
     box_mean,
+    donor_reliefs,
     draw_pastes,
     paste_pairs,
     relief,
@@ -204,12 +205,14 @@ def test_a_relief_paste_adds_the_donors_band_alone_to_the_recipients_own_pixels(
     recipients, donors = torch.tensor([0, 1, 2]), torch.tensor([1, 2, 0])
     centres = torch.tensor([[0.1, -0.2], [-0.3, 0.15], [0.0, 0.3]])
     radius, edge, fine = _mm(2.5), _mm(EDGE_MM), _mm(RELIEF_FINE_MM)
+    reliefs = donor_reliefs(vision, tactile, geometry, donors, fine, radius)
     new_vision, new_tactile = paste_pairs(
-        vision, tactile, geometry, recipients, donors, centres, radius, edge, relief_fine=fine
+        vision, tactile, geometry, recipients, donors, centres, radius, edge, reliefs=reliefs
     )
     points = normalised_grid(SIZE, SIZE, torch.device("cpu"))
     on_gel = (points @ geometry[donors, 0].transpose(1, 2)[:, None]).abs().le(1).all(-1)
     band = relief(tactile[donors], fine, radius, on_gel)
+    assert torch.equal(band, reliefs[1])
     weave = _weave()
     for k in range(3):
         distance = (points[..., :2] - centres[k]).norm(dim=-1)
@@ -250,3 +253,13 @@ def test_the_relief_of_a_view_keeps_a_knot_and_drops_the_weave_and_the_gradient(
     found = salient_centres(relief(busy, _mm(RELIEF_FINE_MM), _mm(2.0)), _mm(2.0), _mm(4.0))
     assert torch.allclose(found, torch.tensor([[0.3, -0.2]]), atol=3 / SIZE)
     assert float((raw - torch.tensor([0.3, -0.2])).norm()) > _mm(2.0)
+
+
+def test_the_separable_blur_is_torchvisions_gaussian_blur() -> None:
+    from torchvision.transforms.v2.functional import gaussian_blur
+
+    from dataset.paste import separable_blur
+
+    images = torch.rand(2, 3, 40, 40, generator=torch.Generator().manual_seed(0))
+    expected = gaussian_blur(images, [19, 19], [3.0, 3.0])
+    assert torch.allclose(separable_blur(images, 3.0), expected, atol=1e-5)
