@@ -36,6 +36,9 @@ EDGE_MM = 0.5  # the disc's rim, a linear blend
 # relief's fine scale (a Gaussian sigma): the sim's and the real fabrics' weave, knit and felt
 # periods (0.5-1.5 mm) fall below it, so a relief carries a knot or a rim and not its cloth
 RELIEF_FINE_MM = 0.5
+# with strongest donors: each disc comes from this share of the batch whose salient discs show
+# the most (a seam's crossing, a button, a knot), not from a plain weave with little to carry
+STRONGEST_SHARE = 0.25
 
 
 def _inverse(affine: torch.Tensor) -> torch.Tensor:
@@ -116,6 +119,17 @@ def relief(
     return ((levels[0] - levels[1]) * weight).to(images.dtype)
 
 
+def gel_relief(
+    tactile: torch.Tensor, correspondence: torch.Tensor, fine: float, coarse: float
+) -> torch.Tensor:
+    """:func:`relief` of (K, 3, S, S) tactile views over their gel alone, where each view shows
+    it by its pair's (K, 2, 2, 3) geometry."""
+    points = normalised_grid(tactile.shape[-2], tactile.shape[-1], tactile.device)
+    geometry = correspondence.to(tactile.device, torch.float32)[:, 0]
+    on_gel = _inside(_apply(geometry, points.expand(len(tactile), -1, -1, -1)))
+    return relief(tactile, fine, coarse, on_gel)
+
+
 def donor_reliefs(
     vision: torch.Tensor,
     tactile: torch.Tensor,
@@ -125,13 +139,12 @@ def donor_reliefs(
     coarse: float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The donors' :func:`relief` in both views, (K, C, S, S) each: the tactile one over the
-    gel alone (where its view shows it, by the pair's geometry), the vision one over the whole
-    view (the camera patch fills it)."""
-    t_donor = tactile[donors]
-    points = normalised_grid(t_donor.shape[-2], t_donor.shape[-1], t_donor.device)
-    geometry = correspondence.to(t_donor.device, torch.float32)[donors, 0]
-    on_gel = _inside(_apply(geometry, points.expand(len(donors), -1, -1, -1)))
-    return relief(vision[donors], fine, coarse), relief(t_donor, fine, coarse, on_gel)
+    gel alone (:func:`gel_relief`), the vision one over the whole view (the camera patch
+    fills it)."""
+    t_relief = gel_relief(
+        tactile[donors], correspondence[donors.to(correspondence.device)], fine, coarse
+    )
+    return relief(vision[donors], fine, coarse), t_relief
 
 
 def paste_pairs(
@@ -220,11 +233,14 @@ def box_mean(images: torch.Tensor, side: int) -> torch.Tensor:
     return F.avg_pool2d(rows, (side, 1), 1, (half, 0), count_include_pad=False)
 
 
-def salient_centres(tactile: torch.Tensor, radius: float, spread: float) -> torch.Tensor:
-    """Where each tactile view shows the most within a disc: (K, 2) normalised centres, within
-    ``spread`` of the view's centre, of the disc of ``radius`` whose pixels deviate most from
-    the view's blur at twice the disc's width (what a knot, a button or a seam's crossing
-    presses into the gel, and not the LED gradient or the overall press)."""
+def salient_peaks(
+    tactile: torch.Tensor, radius: float, spread: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where each tactile view shows the most within a disc, and how much: (K, 2) normalised
+    centres, within ``spread`` of the view's centre, of the disc of ``radius`` whose pixels
+    deviate most from the view's blur at twice the disc's width (what a knot, a button or a
+    seam's crossing presses into the gel, and not the LED gradient or the overall press), and
+    (K,) that disc's mean squared deviation."""
     size = tactile.shape[-1]
     disc = max(round(radius * size), 1) | 1  # the disc's diameter in pixels, odd
     wide = min(2 * disc + 1, size - (1 - size % 2))
@@ -234,8 +250,28 @@ def salient_centres(tactile: torch.Tensor, radius: float, spread: float) -> torc
         energy = box_mean(energy, disc)
     points = normalised_grid(size, size, tactile.device)[..., :2]
     energy = energy[:, 0].masked_fill(points.norm(dim=-1) > spread, -1.0)
-    best = energy.flatten(1).argmax(1)
-    return points.flatten(0, 1)[best]
+    strength, best = energy.flatten(1).max(1)
+    return points.flatten(0, 1)[best], strength
+
+
+def salient_centres(tactile: torch.Tensor, radius: float, spread: float) -> torch.Tensor:
+    """The centres of :func:`salient_peaks` alone."""
+    return salient_peaks(tactile, radius, spread)[0]
+
+
+def strongest_donors(
+    strength: torch.Tensor, recipients: torch.Tensor, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """A donor for each recipient, drawn from the :data:`STRONGEST_SHARE` of the batch whose
+    ``strength`` (B,) is highest (at least two pairs), never the recipient itself."""
+    ranked = strength.argsort(descending=True)[: max(2, round(STRONGEST_SHARE * len(strength)))]
+    pick = torch.randint(
+        0, len(ranked), recipients.shape, generator=generator, device=strength.device
+    )
+    donors = ranked[pick]
+    clash = donors == recipients.to(donors.device)
+    donors[clash] = ranked[(pick[clash] + 1) % len(ranked)]  # the next one: another pair
+    return donors
 
 
 def with_pasted(
@@ -247,6 +283,7 @@ def with_pasted(
     *,
     salient: bool = False,
     relief_only: bool = False,
+    strongest: bool = False,
     generator: torch.Generator | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """A batch (vision, tactile, correspondence) with ``share`` of its pairs pasted anew
@@ -254,22 +291,34 @@ def with_pasted(
     their recipients' geometry. The discs lie at random, or with ``salient`` where each donor's
     tactile view shows the most (:func:`salient_centres`, of the relief alone with
     ``relief_only``); they carry the donor's pixels, or with ``relief_only`` its relief alone
-    (from :data:`RELIEF_FINE_MM` to the radius) on the recipient's own. A batch of one pair, or
-    a share that rounds to none, comes back as it is."""
+    (from :data:`RELIEF_FINE_MM` to the radius) on the recipient's own. With ``strongest``
+    (and ``salient``) the donors are drawn from the pairs whose salient discs show the most
+    (:func:`strongest_donors`). A batch of one pair, or a share that rounds to none, comes back
+    as it is."""
+    if strongest and not salient:
+        raise ValueError("strongest donors are chosen by their salient discs: set salient too")
     batch = len(vision)
     count = round(share * batch)
     if batch < 2 or count == 0:
         return vision, tactile, correspondence
     half = FIELD_MM / 2
     spread = max(GEL_HALF_HEIGHT_MM - radius_mm, 0.0) / half
+    radius, fine = radius_mm / half, RELIEF_FINE_MM / half
     recipients, donors, centres = draw_pastes(batch, count, spread, vision.device, generator)
     reliefs = None
-    if relief_only:
-        fine = RELIEF_FINE_MM / half
-        reliefs = donor_reliefs(vision, tactile, correspondence, donors, fine, radius_mm / half)
-    if salient:  # of the relief itself: the weave's fine deviations would outshine a knot's ring
+    if strongest:  # every pair's salient disc first (of its relief: see below), then the donors
+        shown = gel_relief(tactile, correspondence, fine, radius) if relief_only else tactile
+        all_centres, strength = salient_peaks(shown, radius, spread)
+        donors = strongest_donors(strength, recipients, generator)
+        centres = all_centres[donors]
+        if relief_only:
+            reliefs = (relief(vision[donors], fine, radius), shown[donors])
+    elif relief_only:
+        reliefs = donor_reliefs(vision, tactile, correspondence, donors, fine, radius)
+    if salient and not strongest:
+        # of the relief itself: the weave's fine deviations would outshine a knot's ring
         shown = tactile[donors] if reliefs is None else reliefs[1]
-        centres = salient_centres(shown, radius_mm / half, spread)
+        centres = salient_centres(shown, radius, spread)
     new_vision, new_tactile = paste_pairs(
         vision,
         tactile,
@@ -277,7 +326,7 @@ def with_pasted(
         recipients,
         donors,
         centres,
-        radius_mm / half,
+        radius,
         EDGE_MM / half,
         reliefs=reliefs,
     )

@@ -269,6 +269,21 @@ class LossConfig(BaseModel):
         "weave and thread come along) or only its relief between 0.5 mm and the radius added "
         "to the recipient's own pixels ('relief': a knot's ring on the recipient's weave)",
     )
+    paste_donors: Literal["random", "strongest"] = Field(
+        "random",
+        description="with paste_share and paste_from = 'salient': whose discs are pasted, any "
+        "other pair's or one of the quarter of the batch whose salient discs show the most "
+        "('strongest': a seam's crossing, a button, a knot rather than plain weave)",
+    )
+
+    @model_validator(mode="after")
+    def _strongest_donors_are_salient(self) -> LossConfig:
+        if self.paste_donors == "strongest" and self.paste_from != "salient":
+            raise ValueError(
+                "paste_donors = 'strongest' ranks the donors by their salient discs: it needs "
+                "paste_from = 'salient'"
+            )
+        return self
 
     @model_validator(mode="after")
     def _paste_has_no_second_views(self) -> LossConfig:

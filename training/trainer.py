@@ -281,6 +281,7 @@ class ContrastivePhase:
             loss.paste_radius_mm,
             salient=loss.paste_from == "salient",
             relief_only=loss.paste_content == "relief",
+            strongest=loss.paste_donors == "strongest",
         )
         return {"vision": vision, "tactile": tactile, "correspondence": geometry}
 

@@ -27,6 +27,8 @@ from dataset.paste import (
     paste_pairs,
     relief,
     salient_centres,
+    salient_peaks,
+    strongest_donors,
     with_pasted,
 )
 
@@ -263,3 +265,47 @@ def test_the_separable_blur_is_torchvisions_gaussian_blur() -> None:
     images = torch.rand(2, 3, 40, 40, generator=torch.Generator().manual_seed(0))
     expected = gaussian_blur(images, [19, 19], [3.0, 3.0])
     assert torch.allclose(separable_blur(images, 3.0), expected, atol=1e-5)
+
+
+def test_strongest_donors_come_from_the_top_quarter_and_are_never_the_recipient() -> None:
+    gen = torch.Generator().manual_seed(0)
+    strength = torch.rand(16, generator=gen)
+    top = set(strength.argsort(descending=True)[:4].tolist())
+    recipients = torch.randperm(16, generator=gen)[:8]
+    for seed in range(20):
+        donors = strongest_donors(strength, recipients, torch.Generator().manual_seed(seed))
+        assert set(donors.tolist()) <= top
+        assert bool((donors != recipients).all())
+    # the strongest pair as every recipient: its donors are the others of the top
+    donors = strongest_donors(strength, strength.argmax().repeat(50), gen)
+    assert set(donors.tolist()) == top - {int(strength.argmax())}
+
+
+def test_strongest_pastes_carry_the_batchs_blob_in_relief() -> None:
+    vision, tactile, geometry = _pairs([0.0, 1.7, 3.1, 4.4, 5.0, 0.8, 2.3, 3.9])
+    points = normalised_grid(SIZE, SIZE, torch.device("cpu"))
+    where = torch.tensor([0.2, 0.25])
+    blob = ((points[..., :2] - where).norm(dim=-1) < _mm(1.2)).float()
+    tactile = tactile.clone()
+    tactile[5] = (tactile[5] + 0.4 * blob).clamp(0, 1)  # one pair of eight holds a knot-like blob
+    _, strength = salient_peaks(tactile, _mm(2.0), _mm(4.0))
+    assert int(strength.argmax()) == 5
+    gen = torch.Generator().manual_seed(0)
+    _, t, _ = with_pasted(
+        vision,
+        tactile,
+        geometry,
+        0.5,
+        2.0,
+        salient=True,
+        relief_only=True,
+        strongest=True,
+        generator=gen,
+    )
+    # each pasted pair's donor is one of the two strongest, and the blob's pair gives its blob's
+    # relief at the blob's place (the change against the nearest of the batch's own views)
+    core = (points[..., :2] - where).norm(dim=-1) < _mm(0.6)
+    gained = [float((t[k] - tactile).abs().amax(1)[:, core].mean(-1).min()) for k in range(8, 12)]
+    assert max(gained) > 0.05
+    with pytest.raises(ValueError, match="set salient too"):
+        with_pasted(vision, tactile, geometry, 0.5, 2.0, strongest=True)

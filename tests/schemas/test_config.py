@@ -155,6 +155,10 @@ def test_backend_chosen_by_name_from_config(tmp_path: Path) -> None:
             "[training.loss]\npaste_share = 0.25\ntactile_self_weight = 1.0\n",
             r"training\.loss: .*paste_share cannot be combined with tactile_self_weight",
         ),
+        (
+            '[training.loss]\npaste_share = 0.25\npaste_donors = "strongest"\n',
+            r"training\.loss: .*paste_donors = 'strongest' .* needs paste_from = 'salient'",
+        ),
     ],
 )
 def test_bad_values_read_like_sentences(tmp_path: Path, text: str, expected: str) -> None:

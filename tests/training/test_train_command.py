@@ -572,7 +572,12 @@ def test_the_trainer_pastes_what_the_config_names(collected: Path) -> None:
     from training.distributed import init_distributed
     from training.trainer import ContrastivePhase
 
-    loss = {"paste_share": 0.5, "paste_from": "salient", "paste_content": "relief"}
+    loss = {
+        "paste_share": 0.5,
+        "paste_from": "salient",
+        "paste_content": "relief",
+        "paste_donors": "strongest",
+    }
     settings = {"encoder": {"backbone": "tiny", "input_size": 32}, "loss": loss}
     config = validate_config(TrainingConfig, settings)
     built = build_training_data(config, collected, dataset_version(collected))
@@ -582,11 +587,14 @@ def test_the_trainer_pastes_what_the_config_names(collected: Path) -> None:
     torch.manual_seed(0)
     pasted = phase._with_pasted(batch, ctx)
     torch.manual_seed(0)
-    relief = with_pasted(*views, 0.5, 2.0, salient=True, relief_only=True)
-    torch.manual_seed(0)
-    patch = with_pasted(*views, 0.5, 2.0, salient=True)
+    relief = with_pasted(*views, 0.5, 2.0, salient=True, relief_only=True, strongest=True)
     assert torch.equal(pasted["tactile"], relief[1]) and torch.equal(pasted["vision"], relief[0])
-    assert not torch.equal(relief[1], patch[1])
+    for relief_only, strongest in ((True, False), (False, True)):
+        torch.manual_seed(0)
+        other = with_pasted(
+            *views, 0.5, 2.0, salient=True, relief_only=relief_only, strongest=strongest
+        )
+        assert not torch.equal(relief[1], other[1])
 
 
 def test_the_self_term_on_its_own_head_trains_head_and_trunk_not_the_published_layer(
