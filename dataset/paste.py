@@ -130,23 +130,6 @@ def gel_relief(
     return relief(tactile, fine, coarse, on_gel)
 
 
-def donor_reliefs(
-    vision: torch.Tensor,
-    tactile: torch.Tensor,
-    correspondence: torch.Tensor,
-    donors: torch.Tensor,
-    fine: float,
-    coarse: float,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """The donors' :func:`relief` in both views, (K, C, S, S) each: the tactile one over the
-    gel alone (:func:`gel_relief`), the vision one over the whole view (the camera patch
-    fills it)."""
-    t_relief = gel_relief(
-        tactile[donors], correspondence[donors.to(correspondence.device)], fine, coarse
-    )
-    return relief(vision[donors], fine, coarse), t_relief
-
-
 def paste_pairs(
     vision: torch.Tensor,
     tactile: torch.Tensor,
@@ -164,8 +147,8 @@ def paste_pairs(
     ``vision`` (B, C, S, S), ``tactile`` (B, 3, S, S) and ``correspondence`` (B, 2, 2, 3) are a
     batch's views and geometry; ``recipients`` and ``donors`` (K,) index it; ``centres`` (K, 2)
     are the discs' centres in the tactile view's normalised coordinates. With ``reliefs``, the
-    donors' vision and tactile reliefs (:func:`donor_reliefs`), the disc adds them to the
-    recipient's pixels instead of replacing them. Returns the K new vision and tactile views
+    donors' vision and tactile reliefs (:func:`relief`, :func:`gel_relief`), the disc adds them
+    to the recipient's pixels instead of replacing them. Returns the K new vision and tactile views
     (the recipients' correspondence is theirs too). The batch is not changed.
     """
     geometry = correspondence.to(tactile.device, torch.float32)
@@ -254,11 +237,6 @@ def salient_peaks(
     return points.flatten(0, 1)[best], strength
 
 
-def salient_centres(tactile: torch.Tensor, radius: float, spread: float) -> torch.Tensor:
-    """The centres of :func:`salient_peaks` alone."""
-    return salient_peaks(tactile, radius, spread)[0]
-
-
 def strongest_donors(
     strength: torch.Tensor, recipients: torch.Tensor, generator: torch.Generator | None = None
 ) -> torch.Tensor:
@@ -289,7 +267,7 @@ def with_pasted(
     """A batch (vision, tactile, correspondence) with ``share`` of its pairs pasted anew
     (:func:`paste_pairs`, random recipients and donors) and appended: the pasted pairs keep
     their recipients' geometry. The discs lie at random, or with ``salient`` where each donor's
-    tactile view shows the most (:func:`salient_centres`, of the relief alone with
+    tactile view shows the most (:func:`salient_peaks`, of the relief alone with
     ``relief_only``); they carry the donor's pixels, or with ``relief_only`` its relief alone
     (from :data:`RELIEF_FINE_MM` to the radius) on the recipient's own. With ``strongest``
     (and ``salient``) the donors are drawn from the pairs whose salient discs show the most
@@ -305,20 +283,18 @@ def with_pasted(
     spread = max(GEL_HALF_HEIGHT_MM - radius_mm, 0.0) / half
     radius, fine = radius_mm / half, RELIEF_FINE_MM / half
     recipients, donors, centres = draw_pastes(batch, count, spread, vision.device, generator)
-    reliefs = None
-    if strongest:  # every pair's salient disc first (of its relief: see below), then the donors
-        shown = gel_relief(tactile, correspondence, fine, radius) if relief_only else tactile
-        all_centres, strength = salient_peaks(shown, radius, spread)
-        donors = strongest_donors(strength, recipients, generator)
-        centres = all_centres[donors]
-        if relief_only:
-            reliefs = (relief(vision[donors], fine, radius), shown[donors])
-    elif relief_only:
-        reliefs = donor_reliefs(vision, tactile, correspondence, donors, fine, radius)
-    if salient and not strongest:
-        # of the relief itself: the weave's fine deviations would outshine a knot's ring
-        shown = tactile[donors] if reliefs is None else reliefs[1]
-        centres = salient_centres(shown, radius, spread)
+    # the views the discs come from: every pair's when the strongest are chosen, else the donors'
+    sources = torch.arange(batch, device=donors.device) if strongest else donors
+    shown = tactile[sources]
+    if relief_only:  # pasted, and searched: the weave's fine deviations would hide a knot's ring
+        shown = gel_relief(shown, correspondence[sources.to(correspondence.device)], fine, radius)
+    if salient:
+        found, strength = salient_peaks(shown, radius, spread)
+        if strongest:
+            donors = strongest_donors(strength, recipients, generator)
+            found, shown = found[donors], shown[donors]
+        centres = found
+    reliefs = (relief(vision[donors], fine, radius), shown) if relief_only else None
     new_vision, new_tactile = paste_pairs(
         vision,
         tactile,

@@ -22,11 +22,10 @@ from dataset.paste import (
     FIELD_MM,
     RELIEF_FINE_MM,
     box_mean,
-    donor_reliefs,
     draw_pastes,
+    gel_relief,
     paste_pairs,
     relief,
-    salient_centres,
     salient_peaks,
     strongest_donors,
     with_pasted,
@@ -155,7 +154,7 @@ def test_pastes_draw_distinct_recipients_other_donors_and_centres_in_reach() -> 
         draw_pastes(1, 1, 0.4, torch.device("cpu"))
 
 
-def test_salient_centres_find_the_knot_not_the_gradient_or_the_press() -> None:
+def test_salient_discs_find_the_knot_not_the_gradient_or_the_press() -> None:
     # a contact image with a broad press and an LED-like gradient, and a 3 mm bright disc
     points = normalised_grid(SIZE, SIZE, torch.device("cpu"))
     x, y = points[..., 0], points[..., 1]
@@ -165,10 +164,10 @@ def test_salient_centres_find_the_knot_not_the_gradient_or_the_press() -> None:
         base = 0.5 + 0.15 * x + 0.1 * torch.exp(-(x**2 + y**2) / 0.5)
         knot = 0.2 * ((x - cx) ** 2 + (y - cy) ** 2 < _mm(1.5) ** 2).float()
         views.append((base + knot).expand(3, -1, -1))
-    found = salient_centres(torch.stack(views), _mm(2.0), _mm(4.0))
+    found = salient_peaks(torch.stack(views), _mm(2.0), _mm(4.0))[0]
     assert torch.allclose(found, where, atol=2.5 / SIZE)
     # beyond the reach the disc is never placed: the nearest point within it instead
-    near = salient_centres(torch.stack(views), _mm(2.0), 0.2)
+    near = salient_peaks(torch.stack(views), _mm(2.0), 0.2)[0]
     assert float(near.norm(dim=-1).max()) <= 0.2
 
 
@@ -207,7 +206,10 @@ def test_a_relief_paste_adds_the_donors_band_alone_to_the_recipients_own_pixels(
     recipients, donors = torch.tensor([0, 1, 2]), torch.tensor([1, 2, 0])
     centres = torch.tensor([[0.1, -0.2], [-0.3, 0.15], [0.0, 0.3]])
     radius, edge, fine = _mm(2.5), _mm(EDGE_MM), _mm(RELIEF_FINE_MM)
-    reliefs = donor_reliefs(vision, tactile, geometry, donors, fine, radius)
+    reliefs = (
+        relief(vision[donors], fine, radius),
+        gel_relief(tactile[donors], geometry[donors], fine, radius),
+    )
     new_vision, new_tactile = paste_pairs(
         vision, tactile, geometry, recipients, donors, centres, radius, edge, reliefs=reliefs
     )
@@ -251,8 +253,8 @@ def test_the_relief_of_a_view_keeps_a_knot_and_drops_the_weave_and_the_gradient(
     # that the raw view's deviations favour
     coarse = 0.25 * _weave(8) * ((x + 0.3) ** 2 + (y - 0.2) ** 2 < _mm(2.5) ** 2).float()
     busy = view + coarse
-    raw = salient_centres(busy, _mm(2.0), _mm(4.0))
-    found = salient_centres(relief(busy, _mm(RELIEF_FINE_MM), _mm(2.0)), _mm(2.0), _mm(4.0))
+    raw = salient_peaks(busy, _mm(2.0), _mm(4.0))[0]
+    found = salient_peaks(relief(busy, _mm(RELIEF_FINE_MM), _mm(2.0)), _mm(2.0), _mm(4.0))[0]
     assert torch.allclose(found, torch.tensor([[0.3, -0.2]]), atol=3 / SIZE)
     assert float((raw - torch.tensor([0.3, -0.2])).norm()) > _mm(2.0)
 
