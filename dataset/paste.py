@@ -23,6 +23,8 @@ its thread is and what a patch of another surface never shows.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 import torch.nn.functional as F  # noqa: N812  (torch's conventional alias)
 
@@ -252,6 +254,16 @@ def strongest_donors(
     return donors
 
 
+class PastedBatch(NamedTuple):
+    """A batch of ``n`` pairs with its pasted pairs appended: row ``n + k`` of the views is
+    pair ``recipients[k]`` with a disc pasted in, and so that pair's hard negative."""
+
+    vision: torch.Tensor
+    tactile: torch.Tensor
+    correspondence: torch.Tensor
+    recipients: torch.Tensor  # (count,) int64
+
+
 def with_pasted(
     vision: torch.Tensor,
     tactile: torch.Tensor,
@@ -263,7 +275,7 @@ def with_pasted(
     relief_only: bool = False,
     strongest: bool = False,
     generator: torch.Generator | None = None,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+) -> PastedBatch:
     """A batch (vision, tactile, correspondence) with ``share`` of its pairs pasted anew
     (:func:`paste_pairs`, random recipients and donors) and appended: the pasted pairs keep
     their recipients' geometry. The discs lie at random, or with ``salient`` where each donor's
@@ -272,13 +284,14 @@ def with_pasted(
     (from :data:`RELIEF_FINE_MM` to the radius) on the recipient's own. With ``strongest``
     (and ``salient``) the donors are drawn from the pairs whose salient discs show the most
     (:func:`strongest_donors`). A batch of one pair, or a share that rounds to none, comes back
-    as it is."""
+    as it is, with no recipients."""
     if strongest and not salient:
         raise ValueError("strongest donors are chosen by their salient discs: set salient too")
     batch = len(vision)
     count = round(share * batch)
     if batch < 2 or count == 0:
-        return vision, tactile, correspondence
+        none = torch.zeros(0, dtype=torch.int64, device=vision.device)
+        return PastedBatch(vision, tactile, correspondence, none)
     half = FIELD_MM / 2
     spread = max(GEL_HALF_HEIGHT_MM - radius_mm, 0.0) / half
     radius, fine = radius_mm / half, RELIEF_FINE_MM / half
@@ -306,8 +319,9 @@ def with_pasted(
         EDGE_MM / half,
         reliefs=reliefs,
     )
-    return (
+    return PastedBatch(
         torch.cat([vision, new_vision]),
         torch.cat([tactile, new_tactile]),
         torch.cat([correspondence, correspondence[recipients.to(correspondence.device)]]),
+        recipients,
     )

@@ -275,6 +275,17 @@ class LossConfig(BaseModel):
         "other pair's or one of the quarter of the batch whose salient discs show the most "
         "('strongest': a seam's crossing, a button, a knot rather than plain weave)",
     )
+    paste_margin: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="with paste_share: a cosine margin on each pasted pair's own hard negatives "
+        "(CosFace's additive margin, on those logits only): the pasted pair's vision against "
+        "its recipient's tactile view and the recipient's vision against the pasted tactile "
+        "view, both ways, score this much higher in the loss, so a pasted pair must sit that "
+        "far from the pair it was made from, not merely below it (the learned scale is content "
+        "with a knot at 0.96 of its thread). 0: the plain InfoNCE. One process only",
+    )
 
     @model_validator(mode="after")
     def _strongest_donors_are_salient(self) -> LossConfig:
@@ -282,6 +293,14 @@ class LossConfig(BaseModel):
             raise ValueError(
                 "paste_donors = 'strongest' ranks the donors by their salient discs: it needs "
                 "paste_from = 'salient'"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _margin_needs_pasted_pairs(self) -> LossConfig:
+        if self.paste_margin > 0 and self.paste_share == 0:
+            raise ValueError(
+                "paste_margin acts on the pasted pairs' hard negatives: set paste_share too"
             )
         return self
 

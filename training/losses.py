@@ -15,6 +15,10 @@ With ``dense_weight`` a local cross-modal term is added (:func:`dense_info_nce`)
 cells of the tactile trunk's feature map against the vision features at the same physical point,
 among the other sampled cells of the batch, its own image's included, on projection heads of
 their own (1 x 1 convolutions, DenseCL's arrangement) that this module owns and never publishes.
+With ``paste_margin`` the logits of each pasted pair against the pair it was made from (its hard
+negatives, :mod:`dataset.paste`) are raised by scale x margin before the softmax, CosFace's
+additive margin on those entries alone: the loss then asks for that much cosine between the two,
+where at a learned scale plain InfoNCE is content with a few hundredths.
 """
 
 from __future__ import annotations
@@ -28,12 +32,37 @@ from torch import nn
 from dataset.augment import normalised_grid
 from schemas.training import LossConfig
 
+# (pasted row, recipient row) pairs of a batch, and the cosine margin between them
+HardPairs = tuple[torch.Tensor, float]
+
+
+def with_margin(
+    logits: torch.Tensor, hard: HardPairs | None, scale: torch.Tensor | float
+) -> torch.Tensor:
+    """``logits`` (queries x candidates, the batch's candidates first) with scale x margin added
+    where a pasted pair meets its recipient, both ways: the pasted query against the
+    recipient's candidate and the recipient's query against the pasted candidate."""
+    if hard is None or hard[1] == 0 or len(hard[0]) == 0:
+        return logits
+    rows, margin = hard
+    pasted, recipient = rows[:, 0], rows[:, 1]
+    shift = torch.zeros_like(logits)
+    shift[pasted, recipient] = 1.0
+    shift[recipient, pasted] = 1.0
+    return logits + shift * (scale * margin)
+
 
 def info_nce(
-    vision: torch.Tensor, tactile: torch.Tensor, scale: torch.Tensor | float, symmetric: bool
+    vision: torch.Tensor,
+    tactile: torch.Tensor,
+    scale: torch.Tensor | float,
+    symmetric: bool,
+    hard: HardPairs | None = None,
 ) -> torch.Tensor:
+    """InfoNCE with pair i the positive of row i; ``hard``: pasted pairs' margins
+    (:func:`with_margin`), which the transposed direction shares."""
     # in float32 whatever autocast did upstream: exp() of fp16 logits loses the small gaps
-    logits = scale * (vision.float() @ tactile.float().T)
+    logits = with_margin(scale * (vision.float() @ tactile.float().T), hard, scale)
     targets = torch.arange(logits.shape[0], device=logits.device)
     loss = F.cross_entropy(logits, targets)
     if symmetric:
@@ -47,15 +76,16 @@ def queued_info_nce(
     queues: tuple[torch.Tensor, torch.Tensor],
     scale: torch.Tensor | float,
     symmetric: bool,
+    hard: HardPairs | None = None,
 ) -> torch.Tensor:
     """MoCo's cross-modal InfoNCE: vision queries against the batch's tactile keys (pair i's
     the positive) and the tactile queue, and with ``symmetric`` tactile queries against the
-    vision keys and queue. Each tuple is (vision, tactile)."""
+    vision keys and queue. Each tuple is (vision, tactile); ``hard`` as :func:`info_nce`'s."""
     (q_v, q_t), (k_v, k_t), (bank_v, bank_t) = queries, keys, queues
 
     def one_way(q: torch.Tensor, k: torch.Tensor, bank: torch.Tensor) -> torch.Tensor:
         candidates = torch.cat([k.float(), bank.float()])
-        logits = scale * (q.float() @ candidates.T)
+        logits = with_margin(scale * (q.float() @ candidates.T), hard, scale)
         return F.cross_entropy(logits, torch.arange(len(q), device=logits.device))
 
     loss = one_way(q_v, k_t, bank_t)
@@ -149,6 +179,7 @@ class ContrastiveLoss(nn.Module):
                 self.self_head = head
             else:
                 self.vision_self_head = head
+        self.paste_margin = config.paste_margin
         self.dense_weight = config.dense_weight
         self.dense_cells = config.dense_cells
         self.dense_scale = 1.0 / config.dense_temperature
@@ -184,6 +215,7 @@ class ContrastiveLoss(nn.Module):
         queued: tuple[tuple[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
         | None = None,
         dense: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
+        pasted: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """The cross-modal InfoNCE, plus each modality's self weight times the symmetric one
         between its views and their second views where these are given: ``tactile_2`` and
@@ -192,13 +224,15 @@ class ContrastiveLoss(nn.Module):
         with that modality's own head, which projects them first. ``queued``: the momentum
         copies' keys of the batch and the queues, each (vision, tactile), for MoCo's term in
         place of the batch's live one. ``dense``: the vision and tactile trunk maps and the
-        pairs' correspondence, for the dense term (when its weight is set)."""
+        pairs' correspondence, for the dense term (when its weight is set). ``pasted``: (P, 2)
+        rows of the batch, each pasted pair's and its recipient's, for ``paste_margin``."""
         scale = self.scale()
+        hard = None if pasted is None else (pasted, self.paste_margin)
         if queued is None:
-            loss = info_nce(vision, tactile, scale, self.symmetric)
+            loss = info_nce(vision, tactile, scale, self.symmetric, hard)
         else:
             keys, queues = queued
-            loss = queued_info_nce((vision, tactile), keys, queues, scale, self.symmetric)
+            loss = queued_info_nce((vision, tactile), keys, queues, scale, self.symmetric, hard)
         terms = (
             (self.tactile_self_weight, self.self_head, tactile, tactile_2, features),
             (self.vision_self_weight, self.vision_self_head, vision, vision_2, vision_features),

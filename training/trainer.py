@@ -248,8 +248,9 @@ class ContrastivePhase:
                 f"[training.loss] {option} is set but the batch carries no 'correspondence' "
                 "(where each tactile point lies in the vision view): the dataset must give it"
             )
+        pasted = None
         if self.config.loss.paste_share > 0:
-            pair = self._with_pasted(pair, ctx)
+            pair, pasted = self._with_pasted(pair, ctx)
         correspondence = pair.get("correspondence")
         v, v2, v_pooled, v_map = self._embed(
             "vision", pair["vision"], pair.get("vision_2"), wrapped, ctx, self.dense
@@ -258,22 +259,32 @@ class ContrastivePhase:
             "tactile", pair["tactile"], pair.get("tactile_2"), wrapped, ctx, self.dense
         )
         queued = self._queued(pair, ctx)
-        # one process only (check_dense_runs_alone): the maps are this rank's, not gathered
+        # one process only (check_single_process_terms): the maps are this rank's, not gathered
         dense = None
         if correspondence is not None and v_map is not None and t_map is not None:
             dense = (v_map, t_map, correspondence.to(ctx.device, non_blocking=True))
         loss: torch.Tensor = self.extras["loss"](
-            v, t, t2, t_pooled, vision_2=v2, vision_features=v_pooled, queued=queued, dense=dense
+            v,
+            t,
+            t2,
+            t_pooled,
+            vision_2=v2,
+            vision_features=v_pooled,
+            queued=queued,
+            dense=dense,
+            pasted=pasted,
         )
         if self.momentum is not None and queued is not None:
             keys, _ = queued
             self.momentum.enqueue({"vision": keys[0], "tactile": keys[1]})
         return loss
 
-    def _with_pasted(self, pair: PairBatch, ctx: DistContext) -> PairBatch:
-        """The batch with its pasted pairs appended (:mod:`dataset.paste`), on the device."""
+    def _with_pasted(self, pair: PairBatch, ctx: DistContext) -> tuple[PairBatch, torch.Tensor]:
+        """The batch with its pasted pairs appended (:mod:`dataset.paste`), on the device, and
+        (P, 2) rows: each pasted pair's and the pair it was made from (one process's batch:
+        :func:`check_single_process_terms`)."""
         loss = self.config.loss
-        vision, tactile, geometry = with_pasted(
+        vision, tactile, geometry, recipients = with_pasted(
             pair["vision"].to(ctx.device, non_blocking=True),
             pair["tactile"].to(ctx.device, non_blocking=True),
             pair["correspondence"].to(ctx.device, non_blocking=True),
@@ -283,7 +294,10 @@ class ContrastivePhase:
             relief_only=loss.paste_content == "relief",
             strongest=loss.paste_donors == "strongest",
         )
-        return {"vision": vision, "tactile": tactile, "correspondence": geometry}
+        own = len(pair["vision"])
+        rows = torch.arange(own, own + len(recipients), device=recipients.device)
+        pasted = torch.stack([rows, recipients], 1)
+        return {"vision": vision, "tactile": tactile, "correspondence": geometry}, pasted
 
     def _queued(
         self, pair: PairBatch, ctx: DistContext
@@ -777,14 +791,22 @@ def check_queue_fits(config: TrainingConfig, train_pairs: int) -> None:
         )
 
 
-def check_dense_runs_alone(config: TrainingConfig, ctx: DistContext) -> None:
-    """Refuse the dense term under torchrun: it is computed on each rank's own cells, and its
-    heads, which DDP does not wrap, would then drift apart from rank to rank."""
-    if config.loss.dense_weight > 0 and ctx.world > 1:
-        raise TrainingError(
-            f"[training.loss] dense_weight trains on one process only, not on {ctx.world} "
-            "ranks (its heads would drift apart between ranks); run without torchrun or set it to 0"
-        )
+def check_single_process_terms(config: TrainingConfig, ctx: DistContext) -> None:
+    """Refuse under torchrun the terms made of one rank's batch: the dense term (computed on
+    each rank's own cells, its heads, which DDP does not wrap, would drift apart from rank to
+    rank) and the pasted pairs' margin (its rows index one rank's batch, not the gathered one)."""
+    if ctx.world <= 1:
+        return
+    why = {
+        "dense_weight": "its heads would drift apart between ranks",
+        "paste_margin": "its pasted rows index one rank's batch, not the gathered one",
+    }
+    for option, reason in why.items():
+        if getattr(config.loss, option) > 0:
+            raise TrainingError(
+                f"[training.loss] {option} trains on one process only, not on {ctx.world} "
+                f"ranks ({reason}); run without torchrun or set it to 0"
+            )
 
 
 def train_and_publish(
@@ -807,7 +829,7 @@ def train_and_publish(
     own_ctx = ctx is None
     ctx = ctx or init_distributed()
     try:
-        check_dense_runs_alone(config, ctx)
+        check_single_process_terms(config, ctx)
         torch.manual_seed(config.run.seed)
         if config.run.threads:
             torch.set_num_threads(config.run.threads)

@@ -126,8 +126,8 @@ def test_the_disc_is_kept_to_where_both_pairs_show_the_gel_and_the_camera_patch(
 def test_a_batch_with_pasted_pairs_keeps_its_own_and_appends_the_new() -> None:
     vision, tactile, geometry = _pairs([0.0, 1.7, 3.1, 4.4])
     gen = torch.Generator().manual_seed(0)
-    v, t, g = with_pasted(vision, tactile, geometry, 0.5, 2.0, generator=gen)
-    assert v.shape[0] == t.shape[0] == g.shape[0] == 6
+    v, t, g, recipients = with_pasted(vision, tactile, geometry, 0.5, 2.0, generator=gen)
+    assert v.shape[0] == t.shape[0] == g.shape[0] == 6 and recipients.shape == (2,)
     assert (
         torch.equal(v[:4], vision) and torch.equal(t[:4], tactile) and torch.equal(g[:4], geometry)
     )
@@ -137,10 +137,11 @@ def test_a_batch_with_pasted_pairs_keeps_its_own_and_appends_the_new() -> None:
         source = int(np.argmax(same))
         assert 0.7 < same[source] < 1.0
         assert torch.equal(g[k], geometry[source])
+        assert int(recipients[k - 4]) == source  # the batch names the pair it was made from
     alone = with_pasted(vision[:1], tactile[:1], geometry[:1], 0.5, 2.0)
-    assert alone[0] is not None and alone[0].shape[0] == 1
+    assert alone.vision.shape[0] == 1 and len(alone.recipients) == 0
     none = with_pasted(vision, tactile, geometry, 0.1, 2.0)  # rounds to no pair
-    assert none[0].shape[0] == 4
+    assert none.vision.shape[0] == 4 and len(none.recipients) == 0
 
 
 def test_pastes_draw_distinct_recipients_other_donors_and_centres_in_reach() -> None:
@@ -178,7 +179,7 @@ def test_salient_pastes_carry_the_donors_blob_into_the_recipient() -> None:
     tactile = tactile.clone()
     tactile[1] = (tactile[1] + 0.4 * blob).clamp(0, 1)
     gen = torch.Generator().manual_seed(0)
-    _, t, _ = with_pasted(vision, tactile, geometry, 1.0, 2.0, salient=True, generator=gen)
+    t = with_pasted(vision, tactile, geometry, 1.0, 2.0, salient=True, generator=gen).tactile
     # both pairs were pasted; the one made from pair 0 carries the core of pair 1's blob (the
     # disc's centre lies within a millimetre of it, on this strongly textured plane)
     core = (points[..., :2] - torch.tensor([0.2, 0.25])).norm(dim=-1) < _mm(0.6)
@@ -293,7 +294,7 @@ def test_strongest_pastes_carry_the_batchs_blob_in_relief() -> None:
     _, strength = salient_peaks(tactile, _mm(2.0), _mm(4.0))
     assert int(strength.argmax()) == 5
     gen = torch.Generator().manual_seed(0)
-    _, t, _ = with_pasted(
+    t = with_pasted(
         vision,
         tactile,
         geometry,
@@ -303,7 +304,7 @@ def test_strongest_pastes_carry_the_batchs_blob_in_relief() -> None:
         relief_only=True,
         strongest=True,
         generator=gen,
-    )
+    ).tactile
     # each pasted pair's donor is one of the two strongest, and the blob's pair gives its blob's
     # relief at the blob's place (the change against the nearest of the batch's own views)
     core = (points[..., :2] - where).norm(dim=-1) < _mm(0.6)

@@ -159,6 +159,15 @@ def test_backend_chosen_by_name_from_config(tmp_path: Path) -> None:
             '[training.loss]\npaste_share = 0.25\npaste_donors = "strongest"\n',
             r"training\.loss: .*paste_donors = 'strongest' .* needs paste_from = 'salient'",
         ),
+        (
+            "[training.loss]\npaste_margin = 0.2\n",
+            r"training\.loss: .*paste_margin acts on the pasted pairs' hard negatives: set "
+            "paste_share too",
+        ),
+        (
+            "[training.loss]\npaste_share = 0.5\npaste_margin = 1.5\n",
+            r"training\.loss\.paste_margin: Input should be less than or equal to 1",
+        ),
     ],
 )
 def test_bad_values_read_like_sentences(tmp_path: Path, text: str, expected: str) -> None:

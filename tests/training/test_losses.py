@@ -177,6 +177,57 @@ def test_the_loss_takes_the_queued_term_in_place_of_the_live_one() -> None:
     assert queued != pytest.approx(live)
 
 
+# three pairs: pair 2 is pair 0 with a disc pasted in, and with T = V, V T^T = [[1, 0, 0.6],
+# [0, 1, 0.8], [0.6, 0.8, 1]]; the margin raises (2, 0) and (0, 2), pair 0's and its copy's
+PASTED_V = torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.6, 0.8]])
+PASTED = torch.tensor([[2, 0]])
+
+
+def test_the_margin_raises_each_pasted_pairs_logits_against_its_recipient_by_hand() -> None:
+    m, s = 0.3, 2.0
+    # the margin is symmetric in (2, 0) and (0, 2), so rows and columns of V V^T agree
+    rows = [[1.0, 0.0, 0.6 + m], [0.0, 1.0, 0.8], [0.6 + m, 0.8, 1.0]]
+    expected = sum(ce([s * x for x in row], k) for k, row in enumerate(rows)) / 3
+    hard = (PASTED, m)
+    for symmetric in (False, True):
+        got = info_nce(PASTED_V, PASTED_V, s, symmetric, hard).item()
+        assert got == pytest.approx(expected, abs=1e-5)
+    plain = info_nce(PASTED_V, PASTED_V, s, True).item()
+    assert plain < expected
+    assert info_nce(PASTED_V, PASTED_V, s, True, (PASTED, 0.0)).item() == pytest.approx(plain)
+    empty = (torch.zeros(0, 2, dtype=torch.int64), m)
+    assert info_nce(PASTED_V, PASTED_V, s, True, empty).item() == pytest.approx(plain)
+
+
+def test_the_margin_pushes_a_pasted_pair_from_its_recipient_and_not_from_the_others() -> None:
+    vision = PASTED_V.clone().requires_grad_(True)
+    tactile = PASTED_V.clone()
+    loss = ContrastiveLoss(
+        LossConfig(learnable_temperature=False, temperature=0.5, paste_share=0.5, paste_margin=0.3)
+    )
+    plain = ContrastiveLoss(LossConfig(learnable_temperature=False, temperature=0.5))
+    (grad,) = torch.autograd.grad(loss(vision, tactile, pasted=PASTED), vision)
+    (plain_grad,) = torch.autograd.grad(plain(vision, tactile), vision)
+    # descent moves the pasted vision view away from its recipient's tactile view, harder
+    # with the margin; pair 1, which meets neither, feels the same pull from the others
+    away = -grad[2] @ tactile[0]
+    assert away < 0 and away < -plain_grad[2] @ tactile[0]
+    assert loss(PASTED_V, tactile).item() == pytest.approx(plain(PASTED_V, tactile).item())
+
+
+def test_the_queued_term_takes_the_margin_on_the_batch_s_keys() -> None:
+    from training.losses import queued_info_nce
+
+    bank = torch.tensor([[0.0, 1.0]])
+    hard = (PASTED, 0.3)
+    queues = (bank, bank)
+    keys = (PASTED_V, PASTED_V)
+    with_queue = queued_info_nce(keys, keys, queues, 2.0, True, hard).item()
+    rows = [[1.0, 0.0, 0.9, 0.0], [0.0, 1.0, 0.8, 1.0], [0.9, 0.8, 1.0, 0.8]]
+    expected = sum(ce([2.0 * x for x in row], k) for k, row in enumerate(rows)) / 3
+    assert with_queue == pytest.approx(expected, abs=1e-5)
+
+
 IDENTITY = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 

@@ -535,8 +535,9 @@ def test_pasted_pairs_join_each_batch_as_pairs_of_their_own(collected: Path) -> 
     assert batch["correspondence"].shape == (6, 2, 2, 3)  # the dataset gives the geometry
     phase, ctx = ContrastivePhase(config), init_distributed()
     torch.manual_seed(0)
-    pasted = phase._with_pasted(batch, ctx)
+    pasted, rows = phase._with_pasted(batch, ctx)
     assert pasted["vision"].shape[0] == pasted["tactile"].shape[0] == 9
+    assert rows[:, 0].tolist() == [6, 7, 8]
     assert torch.equal(pasted["tactile"][:6], batch["tactile"])
     # each new pair is a real collected one changed within its disc only
     for k in range(6, 9):
@@ -544,11 +545,12 @@ def test_pasted_pairs_join_each_batch_as_pairs_of_their_own(collected: Path) -> 
             float((pasted["tactile"][k] == batch["tactile"][i]).float().mean()) for i in range(6)
         ]
         assert 0.6 < max(same) < 1.0
+        assert int(rows[k - 6, 1]) == same.index(max(same))  # and names that pair
     # the loss is the batch's with its pasted pairs: the same draws give the same loss
     torch.manual_seed(1)
     loss = phase.loss(batch, phase.networks, ctx)
     torch.manual_seed(1)
-    again = phase._with_pasted(batch, ctx)
+    again, _ = phase._with_pasted(batch, ctx)
     embedded = [phase.networks[m](again[m]) for m in ("vision", "tactile")]
     assert loss.item() == pytest.approx(phase.extras["loss"](*embedded).item(), rel=1e-5)
     own = [phase.networks[m](batch[m]) for m in ("vision", "tactile")]
@@ -559,6 +561,39 @@ def test_pasted_pairs_join_each_batch_as_pairs_of_their_own(collected: Path) -> 
     assert all(float(g.abs().max()) > 0 for g in grads)
     with pytest.raises(BatchContractError, match="paste_share"):
         phase.loss({k: batch[k] for k in ("vision", "tactile")}, phase.networks, ctx)
+
+
+def test_the_trainer_puts_the_margin_on_each_pasted_pair_and_its_recipient(
+    collected: Path,
+) -> None:
+    import torch
+    from torch.utils.data import default_collate
+
+    from schemas.config import validate_config
+    from schemas.training import TrainingConfig
+    from training.data import build_training_data, dataset_version
+    from training.distributed import init_distributed
+    from training.trainer import ContrastivePhase
+
+    def phase_with(margin: float) -> ContrastivePhase:
+        loss = {"paste_share": 0.5, "paste_margin": margin}
+        settings = {"encoder": {"backbone": "tiny", "input_size": 32}, "loss": loss}
+        torch.manual_seed(3)  # the same initial weights for both
+        return ContrastivePhase(validate_config(TrainingConfig, settings))
+
+    margin, plain = phase_with(0.3), phase_with(0.0)
+    built = build_training_data(margin.config, collected, dataset_version(collected))
+    batch = default_collate([built.data.pairs_train[k] for k in range(6)])
+    ctx = init_distributed()
+    torch.manual_seed(1)
+    loss = margin.loss(batch, margin.networks, ctx)
+    torch.manual_seed(1)
+    again, rows = margin._with_pasted(batch, ctx)
+    embedded = [margin.networks[m](again[m]) for m in ("vision", "tactile")]
+    by_hand = margin.extras["loss"](*embedded, pasted=rows)
+    assert loss.item() == pytest.approx(by_hand.item(), rel=1e-5)
+    torch.manual_seed(1)
+    assert loss.item() > plain.loss(batch, plain.networks, ctx).item()
 
 
 def test_the_trainer_pastes_what_the_config_names(collected: Path) -> None:
@@ -585,7 +620,7 @@ def test_the_trainer_pastes_what_the_config_names(collected: Path) -> None:
     phase, ctx = ContrastivePhase(config), init_distributed()
     views = (batch["vision"], batch["tactile"], batch["correspondence"])
     torch.manual_seed(0)
-    pasted = phase._with_pasted(batch, ctx)
+    pasted, _ = phase._with_pasted(batch, ctx)
     torch.manual_seed(0)
     relief = with_pasted(*views, 0.5, 2.0, salient=True, relief_only=True, strongest=True)
     assert torch.equal(pasted["tactile"], relief[1]) and torch.equal(pasted["vision"], relief[0])

@@ -306,15 +306,21 @@ def test_the_vision_offset_reaches_training_views_only() -> None:
     assert augment_config(plain, train=True).vision_offset_mm is None
 
 
-def test_the_dense_term_is_refused_under_torchrun_and_runs_alone() -> None:
+@pytest.mark.parametrize("loss", [{"dense_weight": 1.0}, {"paste_share": 0.5, "paste_margin": 0.2}])
+def test_terms_of_one_ranks_batch_are_refused_under_torchrun_and_run_alone(
+    loss: dict[str, float],
+) -> None:
     from schemas.training import TrainingConfig
     from training.distributed import DistContext
-    from training.trainer import check_dense_runs_alone
+    from training.trainer import check_single_process_terms
 
-    dense = TrainingConfig.model_validate({"loss": {"dense_weight": 1.0}})
+    local = TrainingConfig.model_validate({"loss": loss})
     alone = DistContext(rank=0, world=1, local_rank=0, device=torch.device("cpu"))
     ranks = DistContext(rank=0, world=2, local_rank=0, device=torch.device("cpu"))
-    check_dense_runs_alone(dense, alone)
-    check_dense_runs_alone(TrainingConfig(), ranks)
-    with pytest.raises(TrainingError, match="one process only"):
-        check_dense_runs_alone(dense, ranks)
+    check_single_process_terms(local, alone)
+    check_single_process_terms(TrainingConfig(), ranks)
+    paste_alone = TrainingConfig.model_validate({"loss": {"paste_share": 0.5}})
+    check_single_process_terms(paste_alone, ranks)  # pasting without a margin gathers fine
+    option = next(iter(loss)) if "dense_weight" in loss else "paste_margin"
+    with pytest.raises(TrainingError, match=f"{option} trains on one process only"):
+        check_single_process_terms(local, ranks)
