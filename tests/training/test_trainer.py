@@ -306,9 +306,15 @@ def test_the_vision_offset_reaches_training_views_only() -> None:
     assert augment_config(plain, train=True).vision_offset_mm is None
 
 
-@pytest.mark.parametrize("loss", [{"dense_weight": 1.0}, {"paste_share": 0.5, "paste_margin": 0.2}])
+@pytest.mark.parametrize(
+    ("loss", "option"),
+    [
+        ({"dense_weight": 1.0}, "dense_weight"),
+        ({"paste_share": 0.5, "paste_margin": 0.2}, "paste_margin"),
+    ],
+)
 def test_terms_of_one_ranks_batch_are_refused_under_torchrun_and_run_alone(
-    loss: dict[str, float],
+    loss: dict[str, float], option: str
 ) -> None:
     from schemas.training import TrainingConfig
     from training.distributed import DistContext
@@ -321,6 +327,5 @@ def test_terms_of_one_ranks_batch_are_refused_under_torchrun_and_run_alone(
     check_single_process_terms(TrainingConfig(), ranks)
     paste_alone = TrainingConfig.model_validate({"loss": {"paste_share": 0.5}})
     check_single_process_terms(paste_alone, ranks)  # pasting without a margin gathers fine
-    option = next(iter(loss)) if "dense_weight" in loss else "paste_margin"
     with pytest.raises(TrainingError, match=f"{option} trains on one process only"):
         check_single_process_terms(local, ranks)
