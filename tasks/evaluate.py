@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, field_validator
 
 from hardware.registry import Rig
 from schemas.files import atomic_write_bytes
@@ -37,6 +37,8 @@ from tasks.scene import EVAL_SEED_BASE, make_scene_rig
 from tasks.search import run_search
 
 SlidingTask = Literal["anomaly", "search", "follow"]
+Part = Literal["I", "II", "III", "IV", "localisation"]
+PARTS: tuple[Part, ...] = ("I", "II", "III", "IV", "localisation")
 Progress = Callable[[str], None]
 
 
@@ -111,9 +113,17 @@ class EvalOptions(BaseModel):
     classification_scenes: int = Field(2, ge=1)
     figures: bool = True
     quick: bool = False
+    parts: tuple[Part, ...] = Field(
+        PARTS, min_length=1, description="what runs: Tables I-IV and the localisation, or some"
+    )
+
+    @field_validator("parts")
+    @classmethod
+    def _in_report_order(cls, parts: tuple[Part, ...]) -> tuple[Part, ...]:
+        return tuple(part for part in PARTS if part in parts)
 
     @classmethod
-    def quick_run(cls, seed: int = 0) -> EvalOptions:
+    def quick_run(cls, seed: int = 0, parts: tuple[Part, ...] = PARTS) -> EvalOptions:
         """The smoke run the tests use: every cell and table once, a handful of queries."""
         return cls(
             trials=1,
@@ -123,6 +133,7 @@ class EvalOptions(BaseModel):
             classification_scenes=1,
             figures=False,
             quick=True,
+            parts=parts,
         )
 
 
@@ -156,8 +167,8 @@ class EvalReport(BaseModel):
     options: EvalOptions
     calibration: dict[str, Any] | None
     cells: list[CellResult]
-    localization: LocalizationEvaluation
-    classification: ClassificationEvaluation
+    localization: LocalizationEvaluation | None  # None: not among the options' parts
+    classification: ClassificationEvaluation | None
     shortfalls: list[str]
     wall_s: float
 
@@ -294,11 +305,14 @@ def run_evaluation(
     rig_factory: Callable[[str, int], Rig] = make_scene_rig,
     progress: Progress = lambda line: None,
 ) -> EvalReport:
-    """Run every cell, the classification and the localisation; write the report files."""
+    """Run the cells, the classification and the localisation that ``options.parts`` names;
+    write the report files. A part left out changes no other part's scene seeds."""
     start = time.monotonic()
     out_dir.mkdir(parents=True, exist_ok=True)
     results: list[CellResult] = []
     for index, cell in enumerate(cells):
+        if cell.table not in options.parts:
+            continue
         scene_seed = EVAL_SEED_BASE + options.seed * 100 + index
         has_rotation = perception.checkpoint.rotation is not None
         for method in methods_for(cell, calibration is not None, has_rotation):
@@ -309,25 +323,28 @@ def run_evaluation(
                 )
             )  # fmt: skip
     first_passive = passive_seed(options.seed)
-    progress("table IV: towel classification")
-    classification = evaluate_classification(
-        perception,
-        rig_factory,
-        n_queries=options.classification_queries,
-        scenes=options.classification_scenes,
-        seed=first_passive,
-        out_dir=out_dir / "figures" if options.figures else None,
-    )
-    progress("contact localisation")
-    localization = evaluate_localization(
-        perception,
-        rig_factory,
-        n_queries=options.localization_queries,
-        seed=first_passive + 10,
-        out_dir=out_dir / "figures",
-        figures_per_scene=1,
-        method=options.localization_patches,
-    )
+    classification = localization = None
+    if "IV" in options.parts:
+        progress("table IV: towel classification")
+        classification = evaluate_classification(
+            perception,
+            rig_factory,
+            n_queries=options.classification_queries,
+            scenes=options.classification_scenes,
+            seed=first_passive,
+            out_dir=out_dir / "figures" if options.figures else None,
+        )
+    if "localisation" in options.parts:
+        progress("contact localisation")
+        localization = evaluate_localization(
+            perception,
+            rig_factory,
+            n_queries=options.localization_queries,
+            seed=first_passive + 10,
+            out_dir=out_dir / "figures",
+            figures_per_scene=1,
+            method=options.localization_patches,
+        )
     manifest = perception.checkpoint.manifest
     report = EvalReport(
         checkpoint=manifest.version,
@@ -356,11 +373,13 @@ def _scaled(result: CellResult) -> float:
 
 
 def shortfalls(
-    cells: list[CellResult], classification: ClassificationEvaluation, has_rotation: bool = True
+    cells: list[CellResult],
+    classification: ClassificationEvaluation | None,
+    has_rotation: bool = True,
 ) -> list[str]:
     """One line per place where SSVTP misses the paper's SSVTP figure or the baseline."""
     lines: list[str] = []
-    if not has_rotation:
+    if not has_rotation and any(c.table == "III" for c in cells):
         lines.append("Table III: not run for SSVTP: the checkpoint has no rotation network")
     by_cell: dict[tuple[str, str], dict[str, CellResult]] = {}
     for result in cells:
@@ -392,7 +411,11 @@ def shortfalls(
                     f"{_figure(result)}, "
                     f"{' and '.join(misses)}; trials: {modes}{near}"
                 )
-    if classification.accuracy is not None and 100 * classification.accuracy < 80.0:
+    if (
+        classification is not None
+        and classification.accuracy is not None
+        and 100 * classification.accuracy < 80.0
+    ):
         lines.append(
             f"Table IV: overall accuracy {100 * classification.accuracy:.0f} % "
             "below the paper's 80 %"
@@ -414,37 +437,28 @@ def _paper_figure(result: CellResult) -> str:
     return f"{result.paper:.1f} +- {result.paper_sd or 0.0:.1f}"
 
 
-def render_markdown(report: EvalReport) -> str:
+def _cells_table(cells: list[CellResult], table: str, title: str) -> list[str]:
+    rows = [c for c in cells if c.table == table]
+    columns = list(dict.fromkeys(c.column for c in rows))
+    methods = list(dict.fromkeys(c.method for c in rows))
+    out = [f"## {title}", "", "| method | " + " | ".join(columns) + " |"]
+    out.append("|---" * (len(columns) + 1) + "|")
+    for method in methods:
+        by_column = {c.column: c for c in rows if c.method == method}
+        values = [
+            f"{_figure(by_column[col])} ({_paper_figure(by_column[col])})"
+            if col in by_column
+            else "-"
+            for col in columns
+        ]
+        task = rows[0].task if rows else ""
+        out.append(f"| {method_name(method, task)} | " + " | ".join(values) + " |")
+    out.append("")
+    return out
+
+
+def _classification_table(cls: ClassificationEvaluation) -> list[str]:
     out = [
-        f"# SSVTP evaluation on the sim rig: checkpoint {report.checkpoint}",
-        "",
-        f"Backbone {report.backbone}, trained on dataset version {report.dataset_version}; "
-        f"{report.options.trials} trial(s) per cell, scene seeds from {EVAL_SEED_BASE} "
-        f"(task presets: never a collection layout); wall time {report.wall_s:.0f} s."
-        + (" Quick smoke run: not a result." if report.options.quick else ""),
-        "",
-        "Cells read ours (the paper's).",
-        "",
-    ]
-    if report.calibration:
-        out += [f"Calibrated thresholds: {report.calibration}", ""]
-    for table, title in TABLE_TITLES.items():
-        rows = [c for c in report.cells if c.table == table]
-        columns = list(dict.fromkeys(c.column for c in rows))
-        methods = list(dict.fromkeys(c.method for c in rows))
-        out += [f"## {title}", "", "| method | " + " | ".join(columns) + " |"]
-        out.append("|---" * (len(columns) + 1) + "|")
-        for method in methods:
-            cells = {c.column: c for c in rows if c.method == method}
-            values = [
-                f"{_figure(cells[col])} ({_paper_figure(cells[col])})" if col in cells else "-"
-                for col in columns
-            ]
-            task = rows[0].task if rows else ""
-            out.append(f"| {method_name(method, task)} | " + " | ".join(values) + " |")
-        out.append("")
-    cls = report.classification
-    out += [
         f"## Table IV: towel classification (N = {cls.n})",
         "",
         "| category | accuracy % (paper) | primary confusor (paper) | N (paper) |",
@@ -463,14 +477,42 @@ def render_markdown(report: EvalReport) -> str:
         )
     overall = "-" if cls.accuracy is None else f"{100 * cls.accuracy:.0f}"
     out += [f"| overall | {overall} (80) | - | {cls.n} (109) |", ""]
-    loc = report.localization
+    return out
+
+
+def render_markdown(report: EvalReport) -> str:
+    out = [
+        f"# SSVTP evaluation on the sim rig: checkpoint {report.checkpoint}",
+        "",
+        f"Backbone {report.backbone}, trained on dataset version {report.dataset_version}; "
+        f"{report.options.trials} trial(s) per cell, scene seeds from {EVAL_SEED_BASE} "
+        f"(task presets: never a collection layout); wall time {report.wall_s:.0f} s."
+        + (" Quick smoke run: not a result." if report.options.quick else ""),
+        "",
+        "Cells read ours (the paper's).",
+        "",
+    ]
+    if report.calibration:
+        out += [f"Calibrated thresholds: {report.calibration}", ""]
+    skipped = [part for part in PARTS if part not in report.options.parts]
+    if skipped:
+        out += [f"Not run (--only {','.join(report.options.parts)}): {', '.join(skipped)}.", ""]
+    for table, title in TABLE_TITLES.items():
+        if table in report.options.parts:
+            out += _cells_table(report.cells, table, title)
+    if report.classification is not None:
+        out += _classification_table(report.classification)
+    if report.localization is not None:
+        loc = report.localization
+        out += [
+            f"## Contact localisation ({loc.n} queries)",
+            "",
+            f"Top-1 patch hit {100 * loc.top1:.0f} %, top-5 {100 * loc.top5:.0f} % "
+            f"(chance top-1 about {100 * loc.chance_top1:.1f} %), median error "
+            f"{loc.median_error_cm:.1f} cm. The paper shows heatmaps only; see figures/.",
+            "",
+        ]
     out += [
-        f"## Contact localisation ({loc.n} queries)",
-        "",
-        f"Top-1 patch hit {100 * loc.top1:.0f} %, top-5 {100 * loc.top5:.0f} % "
-        f"(chance top-1 about {100 * loc.chance_top1:.1f} %), median error "
-        f"{loc.median_error_cm:.1f} cm. The paper shows heatmaps only; see figures/.",
-        "",
         "## Where SSVTP falls short",
         "",
     ]

@@ -10,6 +10,7 @@ import pytest
 
 from ssvtp.cli import main
 from tasks.evaluate import CELLS, TABLE_TITLES
+from tasks.scene import EVAL_SEED_BASE
 from tests.sim_data import collect_sim_shards
 from tests.training.test_train_command import TINY_TOML
 
@@ -59,6 +60,26 @@ def test_eval_quick_writes_every_table_with_calibrated_thresholds(
     assert "report.md" in printed.out
 
 
+def test_eval_only_runs_the_named_parts_on_a_full_runs_scene_seeds(
+    trained: tuple[Path, Path], tmp_path: Path
+) -> None:
+    _, registry = trained
+    out = tmp_path / "eval"
+    argv = ["eval", "--quick", "--registry", str(registry), "--only", "localisation, II"]
+    assert main([*argv, "--out", str(out), "--cache", str(tmp_path / "cache")]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["options"]["parts"] == ["II", "localisation"]
+    seeds = {c.preset: EVAL_SEED_BASE + i for i, c in enumerate(CELLS)}
+    assert {c["preset"] for c in report["cells"]} == {c.preset for c in CELLS if c.table == "II"}
+    for cell in report["cells"]:
+        assert cell["scene_seed"] == seeds[cell["preset"]]
+    assert report["classification"] is None and report["localization"]["n"] == 2
+    markdown = (out / "report.md").read_text()
+    assert TABLE_TITLES["II"] in markdown and "Contact localisation" in markdown
+    assert TABLE_TITLES["I"] not in markdown and "Table IV" not in markdown
+    assert "Not run (--only II,localisation): I, III, IV." in markdown
+
+
 def test_eval_bad_arguments_are_one_line_errors(
     trained: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -69,3 +90,8 @@ def test_eval_bad_arguments_are_one_line_errors(
     assert "--trials" in capsys.readouterr().err
     assert main(["eval", "--registry", str(registry), "--data", str(tmp_path / "x")]) == 2
     assert "does not exist" in capsys.readouterr().err
+    for only in ("V", "I,iv", ","):
+        assert main(["eval", "--registry", str(registry), "--only", only]) == 2
+        assert "--only takes a comma-separated list of I, II, III, IV, localisation" in (
+            capsys.readouterr().err
+        )
