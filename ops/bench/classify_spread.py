@@ -10,6 +10,11 @@ little: compare checkpoints by the mean.
 canonical scene (no augmentation) queried by 18 points a class on each test scene, in the four
 pairings of the modalities: whether the embedding tells corners from edges at all, within a
 modality as well as across (the protocol's is tactile queries against vision canonicals).
+With ``--centred`` each modality's embeddings lose that modality's mean over the canonical
+points (the same points in both, so the difference of the two means is the gap between the
+modalities there) and are normalised again before the k-NN: whether what the cross-modal
+pairings miss is an offset between the modalities rather than a class the embedding lacks. It
+prints the gap's length and its cosine with the corner-minus-edge direction of each modality.
 
 ``--probe`` asks where a corner is told from an edge, if anywhere: a logistic regression,
 corner against edge, on each encoder's pooled trunk features and on its embedding, fitted on 24
@@ -17,7 +22,7 @@ points a class on each of the towels scenes of ``--seed 0`` (three scenes) and s
 of ``--seed 1`` (two other scenes). Chance is 50 %.
 
 Usage: .venv/bin/python ops/bench/classify_spread.py --registry DATA/checkpoints [--seeds 5]
-           [--pairings] [--probe]
+           [--pairings [--centred]] [--probe]
 """
 
 from __future__ import annotations
@@ -112,7 +117,26 @@ def knn_accuracy(
     return out
 
 
-def pairings(perception: Perception, seed: int) -> dict[str, dict[str, float]]:
+def unit_rows(x: F32) -> F32:
+    norms: F32 = np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
+    return (x / norms).astype(np.float32)
+
+
+def gap_line(canon_t: F32, canon_v: F32, canon_l: list[str]) -> str:
+    """The modality gap on the canonical points, against each modality's corner-edge axis."""
+    labels = np.asarray(canon_l)
+    gap = canon_t.mean(0) - canon_v.mean(0)
+    parts = [f"gap |mean tactile - mean vision| {np.linalg.norm(gap):.3f}"]
+    for name, x in (("tactile", canon_t), ("vision", canon_v)):
+        axis = x[labels == "corner"].mean(0) - x[labels == "edge"].mean(0)
+        cosine = float(gap @ axis) / max(float(np.linalg.norm(gap) * np.linalg.norm(axis)), 1e-12)
+        parts.append(f"cosine with the {name} corner-minus-edge axis {cosine:+.3f}")
+    return "; ".join(parts)
+
+
+def pairings(
+    perception: Perception, seed: int, centred: bool = False
+) -> tuple[dict[str, dict[str, float]], str]:
     def embeddings(scene: int, per_class: int, salt: int) -> tuple[F32, F32, list[str]]:
         columns, labels = point_features(
             perception, scene, dict.fromkeys(CLASSES, per_class), salt, PAIRING_STREAM
@@ -124,11 +148,16 @@ def pairings(perception: Perception, seed: int) -> dict[str, dict[str, float]]:
     query_t = np.concatenate([t for t, _, _ in tests])
     query_v = np.concatenate([v for _, v, _ in tests])
     query_l = [label for _, _, labels in tests for label in labels]
+    gap = gap_line(canon_t, canon_v, canon_l)
+    if centred:
+        mean_t, mean_v = canon_t.mean(0), canon_v.mean(0)
+        canon_t, query_t = unit_rows(canon_t - mean_t), unit_rows(query_t - mean_t)
+        canon_v, query_v = unit_rows(canon_v - mean_v), unit_rows(query_v - mean_v)
     out = {}
     for q_name, q in (("tactile", query_t), ("vision", query_v)):
         for c_name, c in (("tactile", canon_t), ("vision", canon_v)):
             out[f"{q_name} -> {c_name}"] = knn_accuracy(q, query_l, c, canon_l)
-    return out
+    return out, gap
 
 
 def probe_features(perception: Perception, seed: int) -> tuple[dict[str, F32], F32]:
@@ -179,10 +208,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--version", default="latest")
     parser.add_argument("--seeds", type=int, default=5, help="ssvtp eval --seed 0 .. N-1")
     parser.add_argument("--pairings", action="store_true", help="the k-NN of every pairing")
+    parser.add_argument(
+        "--centred", action="store_true", help="pairings with each modality's mean removed"
+    )
     parser.add_argument("--probe", action="store_true", help="corner-vs-edge linear probes")
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error("--seeds must be >= 1")
+    if args.centred and not args.pairings:
+        parser.error("--centred centres the pairings: give --pairings too")
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
         perception = Perception.from_registry(args.registry, args.version, Path(tmp))
@@ -193,8 +227,10 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(row)
             print(f"--seed {k} (towels {seed}): {_cells(row)}", flush=True)
             if args.pairings:
-                for name, cells in pairings(perception, seed).items():
+                results, gap = pairings(perception, seed, centred=args.centred)
+                for name, cells in results.items():
                     print(f"    k-NN {name:19s} {_cells(cells)}", flush=True)
+                print(f"    {gap}", flush=True)
         if args.probe:
             for name, (held, fit) in probe(perception).items():
                 print(
