@@ -443,6 +443,7 @@ def _cells_table(cells: list[CellResult], table: str, title: str) -> list[str]:
     methods = list(dict.fromkeys(c.method for c in rows))
     out = [f"## {title}", "", "| method | " + " | ".join(columns) + " |"]
     out.append("|---" * (len(columns) + 1) + "|")
+    task = rows[0].task if rows else ""
     for method in methods:
         by_column = {c.column: c for c in rows if c.method == method}
         values = [
@@ -451,7 +452,6 @@ def _cells_table(cells: list[CellResult], table: str, title: str) -> list[str]:
             else "-"
             for col in columns
         ]
-        task = rows[0].task if rows else ""
         out.append(f"| {method_name(method, task)} | " + " | ".join(values) + " |")
     out.append("")
     return out
