@@ -287,6 +287,16 @@ class LossConfig(BaseModel):
         "with a knot at 0.96 of its thread). 0: the plain InfoNCE. One process only",
     )
 
+    gap_weight: float = Field(
+        0.0,
+        ge=0.0,
+        le=100.0,
+        description="this weight times the squared distance between the batch's mean vision "
+        "embedding and its mean tactile embedding, added to the loss: the offset between the "
+        "two clouds (the modality gap) grows with training and leans along what a task must "
+        "tell apart, where the tasks compare one modality's embeddings with the other's. 0: off",
+    )
+
     @model_validator(mode="after")
     def _strongest_donors_are_salient(self) -> LossConfig:
         if self.paste_donors == "strongest" and self.paste_from != "salient":

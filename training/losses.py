@@ -19,6 +19,9 @@ With ``paste_margin`` the logits of each pasted pair against the pair it was mad
 negatives, :mod:`dataset.paste`) are raised by scale x margin before the softmax, CosFace's
 additive margin on those entries alone: the loss then asks for that much cosine between the two,
 where at a learned scale plain InfoNCE is content with a few hundredths.
+With ``gap_weight`` the squared distance between the batch's mean vision and mean tactile
+embeddings is added (:func:`modality_gap`): InfoNCE is blind to an offset between the two
+clouds, which the tasks' cross-modal comparisons are not.
 """
 
 from __future__ import annotations
@@ -148,6 +151,11 @@ def _projection(features: int, width: int) -> nn.Sequential:
     )
 
 
+def modality_gap(vision: torch.Tensor, tactile: torch.Tensor) -> torch.Tensor:
+    """The squared distance between the mean rows of (B, d) ``vision`` and ``tactile``."""
+    return (vision.float().mean(0) - tactile.float().mean(0)).pow(2).sum()
+
+
 class ContrastiveLoss(nn.Module):
     """The configured InfoNCE; ``log_scale`` is a parameter only when learnable."""
 
@@ -180,6 +188,7 @@ class ContrastiveLoss(nn.Module):
             else:
                 self.vision_self_head = head
         self.paste_margin = config.paste_margin
+        self.gap_weight = config.gap_weight
         self.dense_weight = config.dense_weight
         self.dense_cells = config.dense_cells
         self.dense_scale = 1.0 / config.dense_temperature
@@ -225,7 +234,8 @@ class ContrastiveLoss(nn.Module):
         copies' keys of the batch and the queues, each (vision, tactile), for MoCo's term in
         place of the batch's live one. ``dense``: the vision and tactile trunk maps and the
         pairs' correspondence, for the dense term (when its weight is set). ``pasted``: (P, 2)
-        rows of the batch, each pasted pair's and its recipient's, for ``paste_margin``."""
+        rows of the batch, each pasted pair's and its recipient's, for ``paste_margin``. With
+        ``gap_weight``, that weight times :func:`modality_gap` of the batch."""
         scale = self.scale()
         hard = None if pasted is None else (pasted, self.paste_margin)
         if queued is None:
@@ -233,6 +243,8 @@ class ContrastiveLoss(nn.Module):
         else:
             keys, queues = queued
             loss = queued_info_nce((vision, tactile), keys, queues, scale, self.symmetric, hard)
+        if self.gap_weight > 0:
+            loss = loss + self.gap_weight * modality_gap(vision, tactile)
         terms = (
             (self.tactile_self_weight, self.self_head, tactile, tactile_2, features),
             (self.vision_self_weight, self.vision_self_head, vision, vision_2, vision_features),

@@ -168,6 +168,10 @@ def test_backend_chosen_by_name_from_config(tmp_path: Path) -> None:
             "[training.loss]\npaste_share = 0.5\npaste_margin = 1.5\n",
             r"training\.loss\.paste_margin: Input should be less than or equal to 1",
         ),
+        (
+            "[training.loss]\ngap_weight = -1.0\n",
+            r"training\.loss\.gap_weight: Input should be greater than or equal to 0",
+        ),
     ],
 )
 def test_bad_values_read_like_sentences(tmp_path: Path, text: str, expected: str) -> None:

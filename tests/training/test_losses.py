@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from schemas.training import LossConfig
-from training.losses import ContrastiveLoss, dense_info_nce, info_nce
+from training.losses import ContrastiveLoss, dense_info_nce, info_nce, modality_gap
 
 # unit rows: V = identity, T = [[1, 0], [0.6, 0.8]] -> V T^T = [[1, 0.6], [0, 0.8]]
 V = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
@@ -295,3 +295,28 @@ def test_the_contrastive_loss_adds_the_dense_term_on_heads_of_its_own() -> None:
     (grad,) = torch.autograd.grad(with_term, maps[1])
     assert float(grad.abs().max()) > 0
     assert ContrastiveLoss(LossConfig(), 6, 5).dense_heads is None
+
+
+def test_the_gap_term_adds_the_squared_distance_between_the_modalities_means() -> None:
+    # mean V = (0.5, 0.5), mean T = (0.8, 0.4): the gap is (-0.3, 0.1), its square 0.1
+    assert modality_gap(V, T).item() == pytest.approx(0.1, abs=1e-6)
+    fixed = {"learnable_temperature": False, "temperature": 0.5}
+    plain = ContrastiveLoss(LossConfig(**fixed))(V, T).item()
+    with_gap = ContrastiveLoss(LossConfig(**fixed, gap_weight=2.0))(V, T).item()
+    assert with_gap == pytest.approx(plain + 0.2, abs=1e-6)
+
+
+def test_the_gap_term_pulls_the_two_clouds_together_and_leaves_matched_clouds_alone() -> None:
+    loss = ContrastiveLoss(LossConfig(learnable_temperature=False, temperature=0.5, gap_weight=1.0))
+    plain = ContrastiveLoss(LossConfig(learnable_temperature=False, temperature=0.5))
+    tactile = T.clone().requires_grad_(True)
+    (grad,) = torch.autograd.grad(loss(V, tactile), tactile)
+    (plain_grad,) = torch.autograd.grad(plain(V, tactile), tactile)
+    # the term's own gradient is 2 (mean T - mean V) / B on every row: descent moves T's mean
+    # towards V's
+    extra = grad - plain_grad
+    assert torch.allclose(extra, torch.tensor([[0.3, -0.1], [0.3, -0.1]]), atol=1e-6)
+    same = V.clone().requires_grad_(True)
+    (grad,) = torch.autograd.grad(loss(V, same), same)
+    (plain_grad,) = torch.autograd.grad(plain(V, same), same)
+    assert torch.allclose(grad, plain_grad)

@@ -596,6 +596,39 @@ def test_the_trainer_puts_the_margin_on_each_pasted_pair_and_its_recipient(
     assert loss.item() > plain.loss(batch, plain.networks, ctx).item()
 
 
+def test_the_trainer_adds_the_gap_between_its_batch_s_two_clouds(collected: Path) -> None:
+    import torch
+    from torch.utils.data import default_collate
+
+    from schemas.config import validate_config
+    from schemas.training import TrainingConfig
+    from training.data import build_training_data, dataset_version
+    from training.distributed import init_distributed
+    from training.losses import modality_gap
+    from training.trainer import ContrastivePhase
+
+    def phase_with(weight: float) -> ContrastivePhase:
+        settings = {
+            "encoder": {"backbone": "tiny", "input_size": 32},
+            "loss": {"gap_weight": weight},
+        }
+        torch.manual_seed(3)  # the same initial weights for both
+        return ContrastivePhase(validate_config(TrainingConfig, settings))
+
+    gapped, plain = phase_with(4.0), phase_with(0.0)
+    built = build_training_data(gapped.config, collected, dataset_version(collected))
+    batch = default_collate([built.data.pairs_train[k] for k in range(6)])
+    ctx = init_distributed()
+    with torch.no_grad():
+        vision, tactile = (gapped.networks[m](batch[m]) for m in ("vision", "tactile"))
+        gap = modality_gap(vision, tactile).item()
+        difference = (
+            gapped.loss(batch, gapped.networks, ctx) - plain.loss(batch, plain.networks, ctx)
+        ).item()
+    assert gap > 1e-3  # untrained encoders: two clouds apart
+    assert difference == pytest.approx(4.0 * gap, rel=1e-4)
+
+
 def test_the_trainer_pastes_what_the_config_names(collected: Path) -> None:
     import torch
     from torch.utils.data import default_collate

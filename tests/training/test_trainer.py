@@ -52,6 +52,7 @@ def test_loss_falls_and_retrieval_beats_chance_by_a_wide_margin(tmp_path: Path) 
         t = loaded.tactile(torch.stack([i["tactile"] for i in items]))
     again = sampled_retrieval(v, t, 32, config.validation.draws, config.validation.seed)
     assert again["v2t_top1"] == pytest.approx(m["v2t_top1"], abs=1e-6)
+    assert m["modality_gap"] == pytest.approx(float((v.mean(0) - t.mean(0)).norm()), abs=1e-5)
 
     rows = list(csv.DictReader((tmp_path / "run" / "metrics.csv").open()))
     assert {r["split"] for r in rows} == {"train", "val"}
