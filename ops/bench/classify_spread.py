@@ -16,18 +16,26 @@ modalities there) and are normalised again before the k-NN: whether what the cro
 pairings miss is an offset between the modalities rather than a class the embedding lacks. It
 prints the gap's length and its cosine with the corner-minus-edge direction of each modality.
 
+``--train-gap centre`` runs everything on the checkpoint with each encoder's mean embedding over
+``--train-pairs`` (2000) training pairs of its dataset (``--data``, drawn once with seed 0,
+validation views) removed and its output normalised again; ``--train-gap shift`` moves the
+tactile embeddings by the gap alone (tactile mean minus vision mean) and leaves vision as it is.
+Whether a correction stored with a checkpoint, from its own training data, would close the gap
+that the cross-modal tasks see.
+
 ``--probe`` asks where a corner is told from an edge, if anywhere: a logistic regression,
 corner against edge, on each encoder's pooled trunk features and on its embedding, fitted on 24
 points a class on each of the towels scenes of ``--seed 0`` (three scenes) and scored on those
 of ``--seed 1`` (two other scenes). Chance is 50 %.
 
 Usage: .venv/bin/python ops/bench/classify_spread.py --registry DATA/checkpoints [--seeds 5]
-           [--pairings [--centred]] [--probe]
+           [--pairings [--centred]] [--probe] [--train-gap centre|shift --data DATA]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import statistics
 import sys
@@ -37,7 +45,10 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 import torch
+import torch.nn.functional as F  # noqa: N812
 
+from dataset.torch_datasets import ContrastivePairs
+from dataset.versions import DatasetStore
 from tasks.classify import (
     CANONICAL_SALT,
     CLASSES,
@@ -50,6 +61,7 @@ from tasks.motion import look_at
 from tasks.perception import Perception, trial_background
 from tasks.scene import make_scene_rig
 from tasks.touch import press
+from training.data import view_config
 
 F32 = npt.NDArray[np.float32]
 TEST_SCENES = 2  # ssvtp eval's classification_scenes
@@ -160,6 +172,65 @@ def pairings(
     return out, gap
 
 
+class Recentred(torch.nn.Module):
+    """An encoder whose unit embeddings lose a fixed vector and are normalised again."""
+
+    def __init__(self, net: torch.nn.Module, centre: F32) -> None:
+        super().__init__()
+        self.net = net
+        self.register_buffer("centre", torch.from_numpy(np.asarray(centre, np.float32)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.normalize(self.net(x) - self.centre, dim=-1)
+
+
+def training_means(perception: Perception, data: Path, pairs: int) -> tuple[F32, F32]:
+    """Each encoder's mean embedding over ``pairs`` training pairs of the checkpoint's dataset."""
+    manifest = perception.checkpoint.manifest
+    if manifest.dataset.version is None:
+        raise SystemExit(f"classify_spread: checkpoint {manifest.version} names no dataset")
+    store = DatasetStore(data)
+    dataset = store.load(manifest.dataset.version)
+    reader = store.reader(dataset)
+    train = reader.indices_of_rounds(dataset.splits.train)
+    if not train:
+        raise SystemExit(f"classify_spread: dataset {dataset.id} holds no training pairs")
+    pick = np.random.default_rng(0).choice(len(train), min(pairs, len(train)), replace=False)
+    views = ContrastivePairs(
+        reader, [train[i] for i in sorted(pick.tolist())], config=view_config(manifest.model)
+    )
+    sums = {"vision": np.zeros(perception.embed_dim), "tactile": np.zeros(perception.embed_dim)}
+    with torch.inference_mode():
+        for start in range(0, len(views), 128):
+            items = [views[i] for i in range(start, min(start + 128, len(views)))]
+            for modality in sums:
+                net = getattr(perception.checkpoint, modality)
+                sums[modality] += net(torch.stack([i[modality] for i in items])).sum(0).numpy()
+    n = len(views)
+    return (sums["vision"] / n).astype(np.float32), (sums["tactile"] / n).astype(np.float32)
+
+
+def recentred(perception: Perception, data: Path, pairs: int, how: str) -> Perception:
+    """The checkpoint with its training data's modality gap taken out (``how``: module doc)."""
+    mean_v, mean_t = training_means(perception, data, pairs)
+    print(
+        f"training-pair means over {pairs}: |vision| {np.linalg.norm(mean_v):.3f}, |tactile| "
+        f"{np.linalg.norm(mean_t):.3f}, gap {np.linalg.norm(mean_t - mean_v):.3f}; {how}",
+        flush=True,
+    )
+    centre_v, centre_t = (mean_v, mean_t) if how == "centre" else (0 * mean_v, mean_t - mean_v)
+    checkpoint = perception.checkpoint
+    # duck-typed as the encoders (images in, unit rows out); not an Encoder, so
+    # tasks.vision_batch runs it as it is, without its folded copy
+    return Perception(
+        dataclasses.replace(
+            checkpoint,
+            vision=Recentred(checkpoint.vision, centre_v),  # type: ignore[arg-type]
+            tactile=Recentred(checkpoint.tactile, centre_t),  # type: ignore[arg-type]
+        )
+    )
+
+
 def probe_features(perception: Perception, seed: int) -> tuple[dict[str, F32], F32]:
     """:func:`point_features` of corner and edge points on one towels scene; labels 1 for a
     corner."""
@@ -212,14 +283,27 @@ def main(argv: list[str] | None = None) -> int:
         "--centred", action="store_true", help="pairings with each modality's mean removed"
     )
     parser.add_argument("--probe", action="store_true", help="corner-vs-edge linear probes")
+    parser.add_argument(
+        "--train-gap",
+        choices=("centre", "shift"),
+        help="take out the training pairs' modality gap first (module doc)",
+    )
+    parser.add_argument("--data", type=Path, help="the checkpoint's data directory (--train-gap)")
+    parser.add_argument("--train-pairs", type=int, default=2000)
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error("--seeds must be >= 1")
     if args.centred and not args.pairings:
         parser.error("--centred centres the pairings: give --pairings too")
+    if args.train_gap and args.data is None:
+        parser.error("--train-gap reads the checkpoint's training pairs: give --data too")
+    if args.train_pairs < 1:
+        parser.error("--train-pairs must be >= 1")
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
         perception = Perception.from_registry(args.registry, args.version, Path(tmp))
+        if args.train_gap:
+            perception = recentred(perception, args.data, args.train_pairs, args.train_gap)
         rows = []
         for k in range(args.seeds):
             seed = passive_seed(k)
