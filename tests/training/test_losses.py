@@ -300,10 +300,10 @@ def test_the_contrastive_loss_adds_the_dense_term_on_heads_of_its_own() -> None:
 def test_the_gap_term_adds_the_squared_distance_between_the_modalities_means() -> None:
     # mean V = (0.5, 0.5), mean T = (0.8, 0.4): the gap is (-0.3, 0.1), its square 0.1
     assert modality_gap(V, T).item() == pytest.approx(0.1, abs=1e-6)
-    fixed = {"learnable_temperature": False, "temperature": 0.5}
-    plain = ContrastiveLoss(LossConfig(**fixed))(V, T).item()
-    with_gap = ContrastiveLoss(LossConfig(**fixed, gap_weight=2.0))(V, T).item()
-    assert with_gap == pytest.approx(plain + 0.2, abs=1e-6)
+    plain = ContrastiveLoss(LossConfig(learnable_temperature=False, temperature=0.5))(V, T)
+    gapped = LossConfig(learnable_temperature=False, temperature=0.5, gap_weight=2.0)
+    with_gap = ContrastiveLoss(gapped)(V, T).item()
+    assert with_gap == pytest.approx(plain.item() + 0.2, abs=1e-6)
 
 
 def test_the_gap_term_pulls_the_two_clouds_together_and_leaves_matched_clouds_alone() -> None:
