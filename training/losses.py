@@ -20,7 +20,7 @@ negatives, :mod:`dataset.paste`) are raised by scale x margin before the softmax
 additive margin on those entries alone: the loss then asks for that much cosine between the two,
 where at a learned scale plain InfoNCE is content with a few hundredths.
 With ``gap_weight`` the squared distance between the batch's mean vision and mean tactile
-embeddings is added (:func:`modality_gap`): InfoNCE is blind to an offset between the two
+embeddings is added (:func:`squared_modality_gap`): InfoNCE is blind to an offset between the two
 clouds, which the tasks' cross-modal comparisons are not.
 """
 
@@ -151,7 +151,7 @@ def _projection(features: int, width: int) -> nn.Sequential:
     )
 
 
-def modality_gap(vision: torch.Tensor, tactile: torch.Tensor) -> torch.Tensor:
+def squared_modality_gap(vision: torch.Tensor, tactile: torch.Tensor) -> torch.Tensor:
     """The squared distance between the mean rows of (B, d) ``vision`` and ``tactile``."""
     return (vision.float().mean(0) - tactile.float().mean(0)).pow(2).sum()
 
@@ -235,7 +235,7 @@ class ContrastiveLoss(nn.Module):
         place of the batch's live one. ``dense``: the vision and tactile trunk maps and the
         pairs' correspondence, for the dense term (when its weight is set). ``pasted``: (P, 2)
         rows of the batch, each pasted pair's and its recipient's, for ``paste_margin``. With
-        ``gap_weight``, that weight times :func:`modality_gap` of the batch."""
+        ``gap_weight``, that weight times :func:`squared_modality_gap` of the batch."""
         scale = self.scale()
         hard = None if pasted is None else (pasted, self.paste_margin)
         if queued is None:
@@ -244,7 +244,7 @@ class ContrastiveLoss(nn.Module):
             keys, queues = queued
             loss = queued_info_nce((vision, tactile), keys, queues, scale, self.symmetric, hard)
         if self.gap_weight > 0:
-            loss = loss + self.gap_weight * modality_gap(vision, tactile)
+            loss = loss + self.gap_weight * squared_modality_gap(vision, tactile)
         terms = (
             (self.tactile_self_weight, self.self_head, tactile, tactile_2, features),
             (self.vision_self_weight, self.vision_self_head, vision, vision_2, vision_features),

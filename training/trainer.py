@@ -55,7 +55,7 @@ from training.data_contract import (
     check_rotation_batch,
 )
 from training.distributed import DistContext, gather_with_grad, init_distributed, shutdown
-from training.losses import ContrastiveLoss, modality_gap
+from training.losses import ContrastiveLoss, squared_modality_gap
 from training.metrics import embed_pairs, rotation_accuracy, sampled_retrieval
 from training.models import build_encoders
 from training.momentum import MomentumKeys
@@ -366,7 +366,7 @@ class ContrastivePhase:
         val = self.config.validation
         metrics = sampled_retrieval(v, t, val.candidates, val.draws, val.seed)
         if metrics:  # the offset between the two clouds, which InfoNCE does not see
-            metrics["modality_gap"] = float(modality_gap(v, t).sqrt())
+            metrics["modality_gap"] = float(squared_modality_gap(v, t).sqrt())
         return metrics
 
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from schemas.training import LossConfig
-from training.losses import ContrastiveLoss, dense_info_nce, info_nce, modality_gap
+from training.losses import ContrastiveLoss, dense_info_nce, info_nce, squared_modality_gap
 
 # unit rows: V = identity, T = [[1, 0], [0.6, 0.8]] -> V T^T = [[1, 0.6], [0, 0.8]]
 V = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
@@ -299,7 +299,7 @@ def test_the_contrastive_loss_adds_the_dense_term_on_heads_of_its_own() -> None:
 
 def test_the_gap_term_adds_the_squared_distance_between_the_modalities_means() -> None:
     # mean V = (0.5, 0.5), mean T = (0.8, 0.4): the gap is (-0.3, 0.1), its square 0.1
-    assert modality_gap(V, T).item() == pytest.approx(0.1, abs=1e-6)
+    assert squared_modality_gap(V, T).item() == pytest.approx(0.1, abs=1e-6)
     plain = ContrastiveLoss(LossConfig(learnable_temperature=False, temperature=0.5))(V, T)
     gapped = LossConfig(learnable_temperature=False, temperature=0.5, gap_weight=2.0)
     with_gap = ContrastiveLoss(gapped)(V, T).item()

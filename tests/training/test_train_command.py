@@ -604,7 +604,7 @@ def test_the_trainer_adds_the_gap_between_its_batch_s_two_clouds(collected: Path
     from schemas.training import TrainingConfig
     from training.data import build_training_data, dataset_version
     from training.distributed import init_distributed
-    from training.losses import modality_gap
+    from training.losses import squared_modality_gap
     from training.trainer import ContrastivePhase
 
     def phase_with(weight: float) -> ContrastivePhase:
@@ -621,7 +621,7 @@ def test_the_trainer_adds_the_gap_between_its_batch_s_two_clouds(collected: Path
     ctx = init_distributed()
     with torch.no_grad():
         vision, tactile = (gapped.networks[m](batch[m]) for m in ("vision", "tactile"))
-        gap = modality_gap(vision, tactile).item()
+        gap = squared_modality_gap(vision, tactile).item()
         difference = (
             gapped.loss(batch, gapped.networks, ctx) - plain.loss(batch, plain.networks, ctx)
         ).item()
