@@ -292,9 +292,10 @@ class LossConfig(BaseModel):
         ge=0.0,
         le=100.0,
         description="this weight times the squared distance between the batch's mean vision "
-        "embedding and its mean tactile embedding, added to the loss: the offset between the "
-        "two clouds (the modality gap) grows with training and leans along what a task must "
-        "tell apart, where the tasks compare one modality's embeddings with the other's. 0: off",
+        "embedding and its mean tactile embedding, added to the loss: InfoNCE does not see an "
+        "offset between the two clouds (the modality gap), the tasks' cross-modal comparisons "
+        "do. Measured at 10 in BENCHMARKS.md: it shrinks the training pairs' gap by a fifth and "
+        "lowers Table IV. 0: off",
     )
 
     @model_validator(mode="after")
