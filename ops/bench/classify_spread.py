@@ -46,9 +46,8 @@ import numpy as np
 import numpy.typing as npt
 import torch
 import torch.nn.functional as F  # noqa: N812
+from checkpoint_pairs import checkpoint_pairs
 
-from dataset.torch_datasets import ContrastivePairs
-from dataset.versions import DatasetStore
 from tasks.classify import (
     CANONICAL_SALT,
     CLASSES,
@@ -61,7 +60,6 @@ from tasks.motion import look_at
 from tasks.perception import Perception, trial_background
 from tasks.scene import make_scene_rig
 from tasks.touch import press
-from training.data import view_config
 
 F32 = npt.NDArray[np.float32]
 TEST_SCENES = 2  # ssvtp eval's classification_scenes
@@ -186,19 +184,7 @@ class Recentred(torch.nn.Module):
 
 def training_means(perception: Perception, data: Path, pairs: int) -> tuple[F32, F32]:
     """Each encoder's mean embedding over ``pairs`` training pairs of the checkpoint's dataset."""
-    manifest = perception.checkpoint.manifest
-    if manifest.dataset.version is None:
-        raise SystemExit(f"classify_spread: checkpoint {manifest.version} names no dataset")
-    store = DatasetStore(data)
-    dataset = store.load(manifest.dataset.version)
-    reader = store.reader(dataset)
-    train = reader.indices_of_rounds(dataset.splits.train)
-    if not train:
-        raise SystemExit(f"classify_spread: dataset {dataset.id} holds no training pairs")
-    pick = np.random.default_rng(0).choice(len(train), min(pairs, len(train)), replace=False)
-    views = ContrastivePairs(
-        reader, [train[i] for i in sorted(pick.tolist())], config=view_config(manifest.model)
-    )
+    views = checkpoint_pairs(perception, data, "train", pairs, tool="classify_spread")
     sums = {"vision": np.zeros(perception.embed_dim), "tactile": np.zeros(perception.embed_dim)}
     with torch.inference_mode():
         for start in range(0, len(views), 128):

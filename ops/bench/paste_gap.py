@@ -25,12 +25,10 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 import torch
+from checkpoint_pairs import checkpoint_pairs
 
 from dataset.paste import with_pasted
-from dataset.torch_datasets import ContrastivePairs
-from dataset.versions import DatasetStore
 from tasks.perception import Perception
-from training.data import view_config
 
 FORMS: dict[str, tuple[bool, bool]] = {  # name: (relief_only, strongest)
     "patch": (False, False),
@@ -50,22 +48,8 @@ def held_out_views(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``pairs`` held-out pairs of the checkpoint's dataset as its encoders see them, with the
     correspondence that pasting needs."""
-    manifest = perception.checkpoint.manifest
-    if manifest.dataset.version is None:
-        raise SystemExit(f"paste_gap: checkpoint {manifest.version} names no dataset version")
-    store = DatasetStore(data)
-    dataset = store.load(manifest.dataset.version)
-    reader = store.reader(dataset)
-    held = reader.indices_of_rounds(dataset.splits.test)
-    if len(held) < 2:
-        raise SystemExit(f"paste_gap: dataset {dataset.id} holds {len(held)} held-out pairs")
-    pick = np.random.default_rng(0).choice(len(held), min(pairs, len(held)), replace=False)
-    views = ContrastivePairs(
-        reader,
-        [held[i] for i in sorted(pick.tolist())],
-        config=view_config(manifest.model),
-        seed=0,
-        correspondence=True,
+    views = checkpoint_pairs(
+        perception, data, "test", pairs, tool="paste_gap", minimum=2, correspondence=True
     )
     items = [views[i] for i in range(len(views))]
     return (
