@@ -563,27 +563,41 @@ def test_pasted_pairs_join_each_batch_as_pairs_of_their_own(collected: Path) -> 
         phase.loss({k: batch[k] for k in ("vision", "tactile")}, phase.networks, ctx)
 
 
+def seeded_phase(loss: dict[str, float]) -> Any:
+    """A ContrastivePhase of the tiny encoders at 32 px with the given ``[training.loss]``, from
+    the same initial weights at every call, so two phases differ by their loss alone."""
+    import torch
+
+    from schemas.config import validate_config
+    from schemas.training import TrainingConfig
+    from training.trainer import ContrastivePhase
+
+    settings = {"encoder": {"backbone": "tiny", "input_size": 32}, "loss": loss}
+    torch.manual_seed(3)
+    return ContrastivePhase(validate_config(TrainingConfig, settings))
+
+
+def six_pair_batch(phase: Any, collected: Path) -> dict[str, Any]:
+    """The first six collected training pairs as ``phase``'s config reads them, one batch."""
+    from torch.utils.data import default_collate
+
+    from training.data import build_training_data, dataset_version
+
+    built = build_training_data(phase.config, collected, dataset_version(collected))
+    batch: dict[str, Any] = default_collate([built.data.pairs_train[k] for k in range(6)])
+    return batch
+
+
 def test_the_trainer_puts_the_margin_on_each_pasted_pair_and_its_recipient(
     collected: Path,
 ) -> None:
     import torch
-    from torch.utils.data import default_collate
 
-    from schemas.config import validate_config
-    from schemas.training import TrainingConfig
-    from training.data import build_training_data, dataset_version
     from training.distributed import init_distributed
-    from training.trainer import ContrastivePhase
 
-    def phase_with(margin: float) -> ContrastivePhase:
-        loss = {"paste_share": 0.5, "paste_margin": margin}
-        settings = {"encoder": {"backbone": "tiny", "input_size": 32}, "loss": loss}
-        torch.manual_seed(3)  # the same initial weights for both
-        return ContrastivePhase(validate_config(TrainingConfig, settings))
-
-    margin, plain = phase_with(0.3), phase_with(0.0)
-    built = build_training_data(margin.config, collected, dataset_version(collected))
-    batch = default_collate([built.data.pairs_train[k] for k in range(6)])
+    margin = seeded_phase({"paste_share": 0.5, "paste_margin": 0.3})
+    plain = seeded_phase({"paste_share": 0.5, "paste_margin": 0.0})
+    batch = six_pair_batch(margin, collected)
     ctx = init_distributed()
     torch.manual_seed(1)
     loss = margin.loss(batch, margin.networks, ctx)
@@ -598,26 +612,12 @@ def test_the_trainer_puts_the_margin_on_each_pasted_pair_and_its_recipient(
 
 def test_the_trainer_adds_the_gap_between_its_batch_s_two_clouds(collected: Path) -> None:
     import torch
-    from torch.utils.data import default_collate
 
-    from schemas.config import validate_config
-    from schemas.training import TrainingConfig
-    from training.data import build_training_data, dataset_version
     from training.distributed import init_distributed
     from training.losses import squared_modality_gap
-    from training.trainer import ContrastivePhase
 
-    def phase_with(weight: float) -> ContrastivePhase:
-        settings = {
-            "encoder": {"backbone": "tiny", "input_size": 32},
-            "loss": {"gap_weight": weight},
-        }
-        torch.manual_seed(3)  # the same initial weights for both
-        return ContrastivePhase(validate_config(TrainingConfig, settings))
-
-    gapped, plain = phase_with(4.0), phase_with(0.0)
-    built = build_training_data(gapped.config, collected, dataset_version(collected))
-    batch = default_collate([built.data.pairs_train[k] for k in range(6)])
+    gapped, plain = seeded_phase({"gap_weight": 4.0}), seeded_phase({"gap_weight": 0.0})
+    batch = six_pair_batch(gapped, collected)
     ctx = init_distributed()
     with torch.no_grad():
         vision, tactile = (gapped.networks[m](batch[m]) for m in ("vision", "tactile"))
