@@ -14,7 +14,8 @@ With ``--centred`` each modality's embeddings lose that modality's mean over the
 points (the same points in both, so the difference of the two means is the gap between the
 modalities there) and are normalised again before the k-NN: whether what the cross-modal
 pairings miss is an offset between the modalities rather than a class the embedding lacks. It
-prints the gap's length and its cosine with the corner-minus-edge direction of each modality.
+prints the gap's length, its cosine with the corner-minus-edge direction of each modality, the
+cosine between those two directions, and the gap's share of the camera's corner-to-edge distance.
 
 ``--train-gap centre`` runs everything on the checkpoint with each encoder's mean embedding over
 ``--train-pairs`` (2000) training pairs of its dataset (``--data``, drawn once with seed 0,
@@ -137,11 +138,22 @@ def gap_line(canon_t: F32, canon_v: F32, canon_l: list[str]) -> str:
     labels = np.asarray(canon_l)
     gap = canon_t.mean(0) - canon_v.mean(0)
     parts = [f"gap |mean tactile - mean vision| {np.linalg.norm(gap):.3f}"]
+    axes = {}
     for name, x in (("tactile", canon_t), ("vision", canon_v)):
         axis = x[labels == "corner"].mean(0) - x[labels == "edge"].mean(0)
-        cosine = float(gap @ axis) / max(float(np.linalg.norm(gap) * np.linalg.norm(axis)), 1e-12)
-        parts.append(f"cosine with the {name} corner-minus-edge axis {cosine:+.3f}")
+        axes[name] = axis
+        parts.append(f"cosine with the {name} corner-minus-edge axis {_cosine(gap, axis):+.3f}")
+    # whether the two modalities lay corner and edge out along one direction, and how far along
+    # the camera's axis the tactile points sit shifted (0.5 of it moves a class onto the other)
+    vision_axis = axes["vision"]
+    along = float(gap @ vision_axis) / max(float(vision_axis @ vision_axis), 1e-12)
+    parts.append(f"the two axes' cosine {_cosine(axes['tactile'], vision_axis):+.3f}")
+    parts.append(f"the gap along the vision axis {along:+.2f} of its length")
     return "; ".join(parts)
+
+
+def _cosine(a: F32, b: F32) -> float:
+    return float(a @ b) / max(float(np.linalg.norm(a) * np.linalg.norm(b)), 1e-12)
 
 
 def pairings(
