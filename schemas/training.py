@@ -297,6 +297,24 @@ class LossConfig(BaseModel):
         "do. Measured at 10 in BENCHMARKS.md: it shrinks the training pairs' gap by a fifth and "
         "lowers Table IV. 0: off",
     )
+    local_gap_weight: float = Field(
+        0.0,
+        ge=0.0,
+        le=100.0,
+        description="this weight times the mean squared distance between each pair's local "
+        "modality gap (the mean of vision minus tactile over it and its nearest neighbours in "
+        "the batch, by the two embeddings' detached sum) and the batch's gap, added to the "
+        "loss: InfoNCE leaves one kind's common offset between its two clouds almost free, and "
+        "a towel's tactile points shifted along the camera's corner-edge axis lose Table IV a "
+        "class. The batch's own gap is left alone (gap_weight pulls on that). 0: off",
+    )
+    local_gap_neighbours: int = Field(
+        8,
+        ge=2,
+        le=256,
+        description="with local_gap_weight: how many pairs of the batch, the pair itself "
+        "among them, make its local gap",
+    )
 
     @model_validator(mode="after")
     def _strongest_donors_are_salient(self) -> LossConfig:

@@ -21,7 +21,10 @@ additive margin on those entries alone: the loss then asks for that much cosine 
 where at a learned scale plain InfoNCE is content with a few hundredths.
 With ``gap_weight`` the squared distance between the batch's mean vision and mean tactile
 embeddings is added (:func:`squared_modality_gap`): InfoNCE is blind to an offset between the two
-clouds, which the tasks' cross-modal comparisons are not.
+clouds, which the tasks' cross-modal comparisons are not. With ``local_gap_weight`` the spread
+of the local gaps about it is added (:func:`local_gap_spread`): each pair's gap averaged over its
+nearest neighbours in the batch, against the batch's, so that no kind of pair keeps an offset of
+its own while the global gap stays free.
 """
 
 from __future__ import annotations
@@ -156,6 +159,23 @@ def squared_modality_gap(vision: torch.Tensor, tactile: torch.Tensor) -> torch.T
     return (vision.float().mean(0) - tactile.float().mean(0)).pow(2).sum()
 
 
+def local_gap_spread(vision: torch.Tensor, tactile: torch.Tensor, neighbours: int) -> torch.Tensor:
+    """The mean squared distance between each pair's local gap and the batch's gap.
+
+    A pair's local gap is the mean of vision minus tactile over it and its ``neighbours - 1``
+    nearest pairs of the batch, nearest by the cosine of the two embeddings' sum (detached: the
+    neighbourhoods are where the pairs are, not something the term may move). It is 0 when every
+    neighbourhood is offset as the whole batch is, whatever that offset.
+    """
+    gap = vision.float() - tactile.float()
+    k = min(neighbours, gap.shape[0])
+    with torch.no_grad():
+        where = F.normalize(vision.float() + tactile.float(), dim=-1)
+        near = (where @ where.T).topk(k, dim=1).indices  # (B, k), each row's own first
+    local = gap[near].mean(1)
+    return (local - gap.mean(0)).pow(2).sum(-1).mean()
+
+
 class ContrastiveLoss(nn.Module):
     """The configured InfoNCE; ``log_scale`` is a parameter only when learnable."""
 
@@ -189,6 +209,8 @@ class ContrastiveLoss(nn.Module):
                 self.vision_self_head = head
         self.paste_margin = config.paste_margin
         self.gap_weight = config.gap_weight
+        self.local_gap_weight = config.local_gap_weight
+        self.local_gap_neighbours = config.local_gap_neighbours
         self.dense_weight = config.dense_weight
         self.dense_cells = config.dense_cells
         self.dense_scale = 1.0 / config.dense_temperature
@@ -235,7 +257,8 @@ class ContrastiveLoss(nn.Module):
         place of the batch's live one. ``dense``: the vision and tactile trunk maps and the
         pairs' correspondence, for the dense term (when its weight is set). ``pasted``: (P, 2)
         rows of the batch, each pasted pair's and its recipient's, for ``paste_margin``. With
-        ``gap_weight``, that weight times :func:`squared_modality_gap` of the batch."""
+        ``gap_weight``, that weight times :func:`squared_modality_gap` of the batch; with
+        ``local_gap_weight``, that weight times :func:`local_gap_spread`."""
         scale = self.scale()
         hard = None if pasted is None else (pasted, self.paste_margin)
         if queued is None:
@@ -245,6 +268,9 @@ class ContrastiveLoss(nn.Module):
             loss = queued_info_nce((vision, tactile), keys, queues, scale, self.symmetric, hard)
         if self.gap_weight > 0:
             loss = loss + self.gap_weight * squared_modality_gap(vision, tactile)
+        if self.local_gap_weight > 0:
+            spread = local_gap_spread(vision, tactile, self.local_gap_neighbours)
+            loss = loss + self.local_gap_weight * spread
         terms = (
             (self.tactile_self_weight, self.self_head, tactile, tactile_2, features),
             (self.vision_self_weight, self.vision_self_head, vision, vision_2, vision_features),

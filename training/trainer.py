@@ -55,7 +55,7 @@ from training.data_contract import (
     check_rotation_batch,
 )
 from training.distributed import DistContext, gather_with_grad, init_distributed, shutdown
-from training.losses import ContrastiveLoss, squared_modality_gap
+from training.losses import ContrastiveLoss, local_gap_spread, squared_modality_gap
 from training.metrics import embed_pairs, rotation_accuracy, sampled_retrieval
 from training.models import build_encoders
 from training.momentum import MomentumKeys
@@ -367,6 +367,9 @@ class ContrastivePhase:
         metrics = sampled_retrieval(v, t, val.candidates, val.draws, val.seed)
         if metrics:  # the offset between the two clouds, which InfoNCE does not see
             metrics["modality_gap"] = float(squared_modality_gap(v, t).sqrt())
+            # and how far neighbourhoods stray from it, which local_gap_weight pulls on
+            spread = local_gap_spread(v, t, self.config.loss.local_gap_neighbours)
+            metrics["local_gap"] = float(spread.sqrt())
         return metrics
 
 

@@ -172,6 +172,10 @@ def test_backend_chosen_by_name_from_config(tmp_path: Path) -> None:
             "[training.loss]\ngap_weight = -1.0\n",
             r"training\.loss\.gap_weight: Input should be greater than or equal to 0",
         ),
+        (
+            "[training.loss]\nlocal_gap_weight = 1.0\nlocal_gap_neighbours = 1\n",
+            r"training\.loss\.local_gap_neighbours: Input should be greater than or equal to 2",
+        ),
     ],
 )
 def test_bad_values_read_like_sentences(tmp_path: Path, text: str, expected: str) -> None:

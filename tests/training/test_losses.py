@@ -8,7 +8,13 @@ import pytest
 import torch
 
 from schemas.training import LossConfig
-from training.losses import ContrastiveLoss, dense_info_nce, info_nce, squared_modality_gap
+from training.losses import (
+    ContrastiveLoss,
+    dense_info_nce,
+    info_nce,
+    local_gap_spread,
+    squared_modality_gap,
+)
 
 # unit rows: V = identity, T = [[1, 0], [0.6, 0.8]] -> V T^T = [[1, 0.6], [0, 0.8]]
 V = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
@@ -320,3 +326,40 @@ def test_the_gap_term_pulls_the_two_clouds_together_and_leaves_matched_clouds_al
     (grad,) = torch.autograd.grad(loss(V, same), same)
     (plain_grad,) = torch.autograd.grad(plain(V, same), same)
     assert torch.allclose(grad, plain_grad)
+
+
+# two pairs of pairs far apart (rows 0, 1 along x, rows 2, 3 along y), each pair of pairs with a
+# gap of its own along z: +0.2 and -0.2, so the batch's gap is 0 and every local one 0.2 from it
+GROUPS_V = torch.tensor([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 1.0, 0.0]])
+OWN_GAPS = torch.tensor([[0.0, 0.0, 0.2], [0.0, 0.0, 0.2], [0.0, 0.0, -0.2], [0.0, 0.0, -0.2]])
+
+
+def test_the_local_gap_spread_is_each_neighbourhood_s_offset_against_the_batch_s() -> None:
+    assert local_gap_spread(GROUPS_V, GROUPS_V - OWN_GAPS, 2).item() == pytest.approx(0.04)
+    # one offset shared by every pair, however large, is the global gap's business, not this
+    shared = GROUPS_V - torch.tensor([0.0, 0.0, 0.5])
+    assert local_gap_spread(GROUPS_V, shared, 2).item() == pytest.approx(0.0, abs=1e-9)
+    # a neighbourhood of the whole batch is the batch: nothing local is left
+    assert local_gap_spread(GROUPS_V, GROUPS_V - OWN_GAPS, 4).item() == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_local_gap_term_moves_each_group_s_offset_towards_the_batch_s() -> None:
+    plain = ContrastiveLoss(LossConfig(learnable_temperature=False, temperature=0.5))
+    local = ContrastiveLoss(
+        LossConfig(
+            learnable_temperature=False,
+            temperature=0.5,
+            local_gap_weight=2.0,
+            local_gap_neighbours=2,
+        )
+    )
+    tactile = (GROUPS_V - OWN_GAPS).requires_grad_(True)
+    with_term, without = local(GROUPS_V, tactile), plain(GROUPS_V, tactile)
+    assert with_term.item() == pytest.approx(without.item() + 2.0 * 0.04, abs=1e-6)
+    (grad,) = torch.autograd.grad(with_term, tactile)
+    (plain_grad,) = torch.autograd.grad(without, tactile)
+    extra = grad - plain_grad
+    # d/dT of mean_i |local_i - 0|^2 with local_i = mean over its group of (V - T): -2 local / B
+    # on each row, times the weight; descent raises the first group's T along z, lowers the second's
+    expected = -2.0 * 2.0 * OWN_GAPS / 4
+    assert torch.allclose(extra, expected, atol=1e-6)

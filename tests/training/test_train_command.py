@@ -629,6 +629,26 @@ def test_the_trainer_adds_the_gap_between_its_batch_s_two_clouds(collected: Path
     assert difference == pytest.approx(4.0 * gap, rel=1e-4)
 
 
+def test_the_trainer_adds_the_spread_of_its_batch_s_local_gaps(collected: Path) -> None:
+    import torch
+
+    from training.distributed import init_distributed
+    from training.losses import local_gap_spread
+
+    settings = {"local_gap_weight": 3.0, "local_gap_neighbours": 2}
+    local, plain = seeded_phase(settings), seeded_phase({"local_gap_weight": 0.0})
+    batch = six_pair_batch(local, collected)
+    ctx = init_distributed()
+    with torch.no_grad():
+        vision, tactile = (local.networks[m](batch[m]) for m in ("vision", "tactile"))
+        spread = local_gap_spread(vision, tactile, 2).item()
+        difference = (
+            local.loss(batch, local.networks, ctx) - plain.loss(batch, plain.networks, ctx)
+        ).item()
+    assert spread > 1e-4  # untrained encoders: pairs offset each their own way
+    assert difference == pytest.approx(3.0 * spread, rel=1e-4)
+
+
 def test_the_trainer_pastes_what_the_config_names(collected: Path) -> None:
     import torch
     from torch.utils.data import default_collate
