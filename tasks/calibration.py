@@ -26,8 +26,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from dataset.errors import DatasetError
-from dataset.versions import DatasetStore
+from tasks.checkpoint_data import checkpoint_split
 from tasks.errors import TaskError
 from tasks.perception import Perception
 
@@ -78,24 +77,8 @@ def calibrate(
     window: int = WINDOW,
 ) -> Calibration:
     """Calibrated thresholds for ``perception``'s checkpoint from its held-out rounds."""
-    version = perception.checkpoint.manifest.dataset.version
-    if version is None:
-        raise TaskError(
-            f"checkpoint {perception.version} names no dataset version; calibration needs the "
-            "data it was validated on"
-        )
-    store = DatasetStore(data_dir)
-    try:
-        manifest = store.resolve(version)
-    except DatasetError as err:  # an unknown version, or a data dir without it
-        raise TaskError(
-            f"dataset version {version} of checkpoint {perception.version} is not in {data_dir}: "
-            f"{err}"
-        ) from None
-    reader = store.reader(manifest)
-    held_out = reader.indices_of_rounds(manifest.splits.test)
-    if len(held_out) < 2:
-        raise TaskError(f"dataset version {version} holds out {len(held_out)} pairs; need >= 2")
+    found = checkpoint_split(perception.checkpoint.manifest, data_dir)
+    manifest, reader, held_out = found.dataset, found.reader, found.indices
     views, rounds, xy = [], [], []
     for index in held_out:
         _, tactile, record = reader.images(index)

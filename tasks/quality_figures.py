@@ -225,24 +225,11 @@ def show_checkpoint(
     held-out rounds of the dataset version it was trained on, found in ``data_dir``."""
     import json
 
-    from dataset.versions import DatasetStore
-    from tasks.errors import TaskError
+    from tasks.checkpoint_data import checkpoint_split
     from tasks.quality import embed_held_out, label_pairs, quality_report
 
-    version = checkpoint.manifest.dataset.version
-    if version is None:
-        raise TaskError(
-            f"checkpoint {checkpoint.manifest.version} names no dataset version to show it on"
-        )
-    store = DatasetStore(data_dir)
-    try:
-        manifest = store.resolve(version)
-    except Exception as err:  # the dataset package raises its own error for an unknown id
-        raise TaskError(f"dataset version {version} is not in {data_dir}: {err}") from None
-    reader = store.reader(manifest)
-    indices = reader.indices_of_rounds(manifest.splits.test)
-    if len(indices) < 2:
-        raise TaskError(f"dataset version {version} holds out {len(indices)} pairs; need >= 2")
+    found = checkpoint_split(checkpoint.manifest, data_dir)
+    reader, indices = found.reader, found.indices
     truth = label_pairs(reader, indices)
     vision, tactile = embed_held_out(checkpoint, reader, indices)
     rounds = [reader.refs[i].round for i in indices]

@@ -9,11 +9,10 @@ from typing import Literal
 import numpy as np
 
 from dataset.torch_datasets import ContrastivePairs
-from dataset.versions import DatasetStore
+from tasks.checkpoint_data import checkpoint_split
+from tasks.errors import TaskError
 from tasks.perception import Perception
 from training.data import view_config
-
-SPLIT_NAMES = {"train": "training", "test": "held-out"}
 
 
 def checkpoint_pairs(
@@ -31,23 +30,16 @@ def checkpoint_pairs(
     prefixed ``tool``, where the checkpoint names no dataset or the split holds under
     ``minimum`` pairs. ``correspondence``: each item also says where its tactile view lies in
     its vision view (what pasting needs)."""
-    manifest = perception.checkpoint.manifest
-    if manifest.dataset.version is None:
-        raise SystemExit(f"{tool}: checkpoint {manifest.version} names no dataset version")
-    store = DatasetStore(data)
-    dataset = store.load(manifest.dataset.version)
-    reader = store.reader(dataset)
-    rounds = dataset.splits.train if split == "train" else dataset.splits.test
-    indices = reader.indices_of_rounds(rounds)
-    if len(indices) < minimum:
-        raise SystemExit(
-            f"{tool}: dataset {dataset.id} holds {len(indices)} {SPLIT_NAMES[split]} pairs"
-        )
+    try:
+        found = checkpoint_split(perception.checkpoint.manifest, data, split, minimum)
+    except TaskError as err:
+        raise SystemExit(f"{tool}: {err}") from None
+    reader, indices = found.reader, found.indices
     pick = np.random.default_rng(0).choice(len(indices), min(pairs, len(indices)), replace=False)
     return ContrastivePairs(
         reader,
         [indices[i] for i in sorted(pick.tolist())],
-        config=view_config(manifest.model),
+        config=view_config(perception.checkpoint.manifest.model),
         seed=0,
         correspondence=correspondence,
     )
