@@ -171,7 +171,13 @@ def local_gap_spread(vision: torch.Tensor, tactile: torch.Tensor, neighbours: in
     k = min(neighbours, gap.shape[0])
     with torch.no_grad():
         where = F.normalize(vision.float() + tactile.float(), dim=-1)
-        near = (where @ where.T).topk(k, dim=1).indices  # (B, k), each row's own first
+        # by blocks of rows: validation calls this on every held-out pair at once
+        near = torch.cat(
+            [
+                (where[i : i + 1024] @ where.T).topk(k, dim=1).indices
+                for i in range(0, len(where), 1024)
+            ]
+        )
     local = gap[near].mean(1)
     return (local - gap.mean(0)).pow(2).sum(-1).mean()
 

@@ -363,3 +363,17 @@ def test_the_local_gap_term_moves_each_group_s_offset_towards_the_batch_s() -> N
     # on each row, times the weight; descent raises the first group's T along z, lowers the second's
     expected = -2.0 * 2.0 * OWN_GAPS / 4
     assert torch.allclose(extra, expected, atol=1e-6)
+
+
+def test_the_local_gap_spread_of_a_large_set_is_the_same_by_blocks() -> None:
+    # validation scores every held-out pair at once; more than one block of 1024 rows
+    generator = torch.Generator().manual_seed(0)
+    vision = torch.nn.functional.normalize(torch.randn(1500, 8, generator=generator), dim=-1)
+    tactile = torch.nn.functional.normalize(
+        vision + 0.5 * torch.randn(1500, 8, generator=generator), dim=-1
+    )
+    where = torch.nn.functional.normalize(vision + tactile, dim=-1)
+    near = (where @ where.T).topk(8, dim=1).indices
+    gap = vision - tactile
+    whole = (gap[near].mean(1) - gap.mean(0)).pow(2).sum(-1).mean()
+    assert local_gap_spread(vision, tactile, 8).item() == pytest.approx(whole.item(), rel=1e-6)
