@@ -27,9 +27,9 @@ def checkpoint_pairs(
 ) -> ContrastivePairs:
     """``pairs`` pairs (drawn once with seed 0, in their dataset order) of ``split``'s rounds of
     the dataset the checkpoint was trained on, under ``data``; exits with a one-line message,
-    prefixed ``tool``, where the checkpoint names no dataset or the split holds under
-    ``minimum`` pairs. ``correspondence``: each item also says where its tactile view lies in
-    its vision view (what pasting needs)."""
+    prefixed ``tool``, where the checkpoint names no dataset, ``data`` lacks it, or the split
+    holds under ``minimum`` pairs. ``correspondence``: each item also says where its tactile
+    view lies in its vision view (what pasting needs)."""
     try:
         found = checkpoint_split(perception.checkpoint.manifest, data, split, minimum)
     except TaskError as err:
