@@ -29,8 +29,19 @@ corner against edge, on each encoder's pooled trunk features and on its embeddin
 points a class on each of the towels scenes of ``--seed 0`` (three scenes) and scored on those
 of ``--seed 1`` (two other scenes). Chance is 50 %.
 
+``--towels`` asks what sets the offset between the modalities that Table IV meets: 16 corner
+and 16 edge points on each towels scene of the ``--seeds`` (the test scenes and the canonical
+one), pressed and seen as in ``--pairings``. For each modality, the length of its
+corner-minus-edge axis (the difference of the class means) and each class's spread along it
+(d' = 1 / that spread, in axis lengths); then, per class, the tactile-minus-camera offset along
+the camera's axis (0.5 puts a class's tactile points on the other class's camera mean): its mean
+and spread, the share of its variance between scenes and between towels beside the share that
+noise would give groups of those sizes, and its correlation with the towel's albedo, weave
+period and how its nearest side faces the room light (camera.LIGHT_AZIMUTH; the camera casts no
+shadows).
+
 Usage: .venv/bin/python ops/bench/classify_spread.py --registry DATA/checkpoints [--seeds 5]
-           [--pairings [--centred]] [--probe] [--train-gap centre|shift --data DATA]
+           [--pairings [--centred]] [--probe] [--towels] [--train-gap centre|shift --data DATA]
 """
 
 from __future__ import annotations
@@ -49,10 +60,15 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from checkpoint_pairs import checkpoint_pairs
 
+from hardware.registry import Rig
+from hardware.sim.camera import LIGHT_AZIMUTH
+from hardware.sim.surface import Towel
+from hardware.sim.world import SimWorld
 from tasks.classify import (
     CANONICAL_SALT,
     CLASSES,
     QUERY_SALT,
+    LabelledPoint,
     evaluate_classification,
     labelled_points,
 )
@@ -71,6 +87,9 @@ PAIRING_STREAM, PROBE_STREAM = 2, 3  # the presses' yaw streams (the figures in 
 PROBE_PER_CLASS = 24
 PROBE_STEPS = 3000
 PROBE_L2 = 1e-2
+TOWEL_CLASSES = ("corner", "edge")
+TOWEL_PER_CLASS = 16
+TOWEL_STREAM = 4
 PROBE_COLUMNS = ("tactile trunk", "tactile embedding", "vision trunk", "vision embedding")
 
 
@@ -89,7 +108,15 @@ def point_features(
     embedding (``PROBE_COLUMNS``), and the points' labels."""
     rig = make_scene_rig("towels", seed)
     points = labelled_points(rig, counts, seed, salt)
-    rng = np.random.default_rng([salt, seed, stream])
+    columns = features_at(perception, rig, points, np.random.default_rng([salt, seed, stream]))
+    return columns, [p.label for p in points]
+
+
+def features_at(
+    perception: Perception, rig: Rig, points: list[LabelledPoint], rng: np.random.Generator
+) -> dict[str, F32]:
+    """Each encoder's pooled trunk features and embedding (``PROBE_COLUMNS``) at ``points``,
+    pressed at the collector's yaw range, drawn from ``rng``."""
     columns: dict[str, list[F32]] = {name: [] for name in PROBE_COLUMNS}
     nets = perception.checkpoint
     rig.connect()
@@ -109,7 +136,7 @@ def point_features(
                 columns[name].append(value[0].numpy())
     finally:
         rig.disconnect()
-    return {name: np.stack(rows) for name, rows in columns.items()}, [p.label for p in points]
+    return {name: np.stack(rows) for name, rows in columns.items()}
 
 
 def knn_accuracy(
@@ -267,6 +294,105 @@ def probe(perception: Perception) -> dict[str, tuple[float, float]]:
     return out
 
 
+@dataclasses.dataclass(frozen=True)
+class TowelPresses:
+    """Corner and edge presses on towels scenes: both embeddings, and what each point lies on."""
+
+    tactile: F32
+    vision: F32
+    labels: npt.NDArray[np.str_]
+    scene: npt.NDArray[np.int64]
+    towel: npt.NDArray[np.int64]  # unique over the scenes
+    properties: dict[str, F32]  # TOWEL_PROPERTIES, one value a point
+
+
+def facing_light(towel: Towel, x: float, y: float) -> float:
+    """The cosine between the outward normal of the towel side nearest (x, y) and the room
+    light's azimuth: +1 a side lit full on, -1 one facing away (a corner gets its nearer side)."""
+    c, s = math.cos(towel.yaw), math.sin(towel.yaw)
+    u = c * (x - towel.x0) + s * (y - towel.y0)
+    v = -s * (x - towel.x0) + c * (y - towel.y0)
+    if towel.half_u - abs(u) < towel.half_v - abs(v):
+        normal = towel.yaw + (0.0 if u > 0 else math.pi)
+    else:
+        normal = towel.yaw + (math.pi / 2 if v > 0 else -math.pi / 2)
+    return math.cos(normal - LIGHT_AZIMUTH)
+
+
+def towel_presses(perception: Perception, scenes: list[int]) -> TowelPresses:
+    """``TOWEL_PER_CLASS`` corner and edge points a scene, pressed and seen (``features_at``)."""
+    columns: list[dict[str, F32]] = []
+    pressed: list[tuple[LabelledPoint, Towel, int]] = []
+    for scene in scenes:
+        rig = make_scene_rig("towels", scene)
+        world = rig.capabilities.extras.get("sim_world")
+        assert isinstance(world, SimWorld)
+        towels = {o.id: o for o in world.surface.objects if isinstance(o, Towel)}
+        counts = dict.fromkeys(TOWEL_CLASSES, TOWEL_PER_CLASS)
+        points = labelled_points(rig, counts, scene, QUERY_SALT)
+        rng = np.random.default_rng([QUERY_SALT, scene, TOWEL_STREAM])
+        columns.append(features_at(perception, rig, points, rng))
+        pressed.extend((p, towels[p.towel_id], scene) for p in points)
+    properties = {
+        "albedo": [towel.albedo for _, towel, _ in pressed],
+        "weave period": [towel.period for _, towel, _ in pressed],
+        "facing the light": [facing_light(towel, p.x, p.y) for p, towel, _ in pressed],
+    }
+    return TowelPresses(
+        tactile=np.concatenate([c["tactile embedding"] for c in columns]),
+        vision=np.concatenate([c["vision embedding"] for c in columns]),
+        labels=np.asarray([p.label for p, _, _ in pressed]),
+        scene=np.asarray([scene for _, _, scene in pressed], np.int64),
+        towel=np.asarray([scene * 1000 + p.towel_id for p, _, scene in pressed], np.int64),
+        properties={k: np.asarray(v, np.float32) for k, v in properties.items()},
+    )
+
+
+def between_share(values: F32, groups: npt.NDArray[np.int64]) -> tuple[float, float]:
+    """The share of ``values``' variance between the groups' means, and what groups of these
+    sizes would take of pure noise, (g - 1) / (n - 1)."""
+    keys, inverse = np.unique(groups, return_inverse=True)
+    means = np.bincount(inverse, values) / np.bincount(inverse)
+    share = float(((means[inverse] - values.mean()) ** 2).mean() / max(values.var(), 1e-12))
+    return share, (len(keys) - 1) / max(len(values) - 1, 1)
+
+
+def towel_report(presses: TowelPresses) -> list[str]:
+    """How far apart each modality lays corner and edge against each class's own scatter, and
+    what of the tactile-minus-camera offset along the camera's axis a scene, a towel or a
+    towel's properties account for."""
+    labels = presses.labels
+    lines = [f"towels: {len(set(presses.scene))} scenes, {len(labels)} corner and edge presses"]
+    for name, x in (("camera", presses.vision), ("tactile", presses.tactile)):
+        axis = x[labels == "corner"].mean(0) - x[labels == "edge"].mean(0)
+        along = (x @ axis) / float(axis @ axis)
+        sd = math.sqrt(statistics.fmean(float(along[labels == c].var()) for c in TOWEL_CLASSES))
+        lines.append(
+            f"  {name}: corner-minus-edge axis {np.linalg.norm(axis):.3f} long; each class's sd "
+            f"along it {sd:.2f} of its length (d' {1 / max(sd, 1e-12):.2f})"
+        )
+    axis = presses.vision[labels == "corner"].mean(0) - presses.vision[labels == "edge"].mean(0)
+    offset = ((presses.tactile - presses.vision) @ axis) / float(axis @ axis)
+    for c in TOWEL_CLASSES:
+        m = labels == c
+        shares = {
+            key: between_share(offset[m], groups[m])
+            for key, groups in (("scenes", presses.scene), ("towels", presses.towel))
+        }
+        corr = {
+            key: float(np.corrcoef(values[m], offset[m])[0, 1])
+            for key, values in presses.properties.items()
+        }
+        lines.append(
+            f"  {c}: tactile minus camera along the camera's axis {offset[m].mean():+.2f} "
+            f"(sd {offset[m].std():.2f}); its variance between "
+            + ", ".join(f"{k} {v:.2f} (noise {n:.2f})" for k, (v, n) in shares.items())
+            + "; its correlation with "
+            + ", ".join(f"{k} {v:+.2f}" for k, v in corr.items())
+        )
+    return lines
+
+
 def _cells(row: dict[str, float]) -> str:
     return "  ".join(f"{name} {row[name]:5.1f}" for name in ("overall", *CLASSES))
 
@@ -281,6 +407,9 @@ def main(argv: list[str] | None = None) -> int:
         "--centred", action="store_true", help="pairings with each modality's mean removed"
     )
     parser.add_argument("--probe", action="store_true", help="corner-vs-edge linear probes")
+    parser.add_argument(
+        "--towels", action="store_true", help="the offset towel by towel (module doc)"
+    )
     parser.add_argument(
         "--train-gap",
         choices=("centre", "shift"),
@@ -318,6 +447,12 @@ def main(argv: list[str] | None = None) -> int:
                 print(
                     f"probe, corner against edge, {name}: {held:.1f} % held out ({fit:.1f} % fit)"
                 )
+        if args.towels:
+            scenes = [
+                passive_seed(k) + i for k in range(args.seeds) for i in range(TEST_SCENES + 1)
+            ]
+            for line in towel_report(towel_presses(perception, scenes)):
+                print(line, flush=True)
     for stat, fn in (("mean", statistics.fmean), ("sd", statistics.pstdev)):
         summary = {name: fn([r[name] for r in rows]) for name in rows[0]}
         print(f"{stat:>4s} over {len(rows)} seeds: {_cells(summary)}")
