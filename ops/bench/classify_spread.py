@@ -303,7 +303,7 @@ class TowelPresses:
     labels: npt.NDArray[np.str_]
     scene: npt.NDArray[np.int64]
     towel: npt.NDArray[np.int64]  # unique over the scenes
-    properties: dict[str, F32]  # TOWEL_PROPERTIES, one value a point
+    properties: dict[str, F32]  # albedo, weave period, facing the light: a value a point
 
 
 def facing_light(towel: Towel, x: float, y: float) -> float:
