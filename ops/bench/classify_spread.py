@@ -167,7 +167,7 @@ def gap_line(canon_t: F32, canon_v: F32, canon_l: list[str]) -> str:
     parts = [f"gap |mean tactile - mean vision| {np.linalg.norm(gap):.3f}"]
     axes = {}
     for name, x in (("tactile", canon_t), ("vision", canon_v)):
-        axis = x[labels == "corner"].mean(0) - x[labels == "edge"].mean(0)
+        axis = corner_edge_axis(x, labels)
         axes[name] = axis
         parts.append(f"cosine with the {name} corner-minus-edge axis {_cosine(gap, axis):+.3f}")
     # whether the two modalities lay corner and edge out along one direction, and how far along
@@ -177,6 +177,12 @@ def gap_line(canon_t: F32, canon_v: F32, canon_l: list[str]) -> str:
     parts.append(f"the two axes' cosine {_cosine(axes['tactile'], vision_axis):+.3f}")
     parts.append(f"the gap along the vision axis {along:+.2f} of its length")
     return "; ".join(parts)
+
+
+def corner_edge_axis(x: F32, labels: npt.NDArray[np.str_]) -> F32:
+    """The difference of the corner points' mean and the edge points' mean."""
+    axis: F32 = x[labels == "corner"].mean(0) - x[labels == "edge"].mean(0)
+    return axis
 
 
 def _cosine(a: F32, b: F32) -> float:
@@ -308,7 +314,9 @@ class TowelPresses:
 
 def facing_light(towel: Towel, x: float, y: float) -> float:
     """The cosine between the outward normal of the towel side nearest (x, y) and the room
-    light's azimuth: +1 a side lit full on, -1 one facing away (a corner gets its nearer side)."""
+    light's azimuth: +1 a side lit full on, -1 one facing away. A corner point lies on the
+    diagonal, so its side is a tie broken by rounding: read the figure on edges only."""
+    # float64, not surface.to_local's float32, which breaks the corners' ties otherwise
     c, s = math.cos(towel.yaw), math.sin(towel.yaw)
     u = c * (x - towel.x0) + s * (y - towel.y0)
     v = -s * (x - towel.x0) + c * (y - towel.y0)
@@ -363,15 +371,16 @@ def towel_report(presses: TowelPresses) -> list[str]:
     towel's properties account for."""
     labels = presses.labels
     lines = [f"towels: {len(set(presses.scene))} scenes, {len(labels)} corner and edge presses"]
+    axes = {}
     for name, x in (("camera", presses.vision), ("tactile", presses.tactile)):
-        axis = x[labels == "corner"].mean(0) - x[labels == "edge"].mean(0)
+        axis = axes[name] = corner_edge_axis(x, labels)
         along = (x @ axis) / float(axis @ axis)
         sd = math.sqrt(statistics.fmean(float(along[labels == c].var()) for c in TOWEL_CLASSES))
         lines.append(
             f"  {name}: corner-minus-edge axis {np.linalg.norm(axis):.3f} long; each class's sd "
             f"along it {sd:.2f} of its length (d' {1 / max(sd, 1e-12):.2f})"
         )
-    axis = presses.vision[labels == "corner"].mean(0) - presses.vision[labels == "edge"].mean(0)
+    axis = axes["camera"]
     offset = ((presses.tactile - presses.vision) @ axis) / float(axis @ axis)
     for c in TOWEL_CLASSES:
         m = labels == c
