@@ -50,7 +50,7 @@ import numpy.typing as npt
 import torch
 import torch.nn.functional as F  # noqa: N812  (torch's conventional alias)
 
-from schemas.training import MAX_VISION_OFFSET_MM
+from schemas.training import MAX_BLUR_SIGMA_MM, MAX_VISION_OFFSET_MM
 
 Params = dict[str, torch.Tensor]
 U8 = npt.NDArray[np.uint8]
@@ -87,6 +87,11 @@ class AugmentConfig:
     # (mm) about the contact centre instead of the small shift; None: the shift alone
     vision_offset_mm: float | None = None
     hflip_p: float = 0.5
+    # contrastive pairs only: each modality's view is blurred (Gaussian, sigma drawn uniformly
+    # from blur_sigma_mm) with this probability, independently of the other's, so a pair whose
+    # one view lost the weave can only be matched by its shape (an edge, a corner, a seam)
+    blur_share: float = 0.0
+    blur_sigma_mm: tuple[float, float] = (0.25, 1.0)
     vision_jitter: Jitter = field(default=VISION_JITTER)
     tactile_jitter: Jitter = field(default=TACTILE_JITTER)
     rotation_bins: int = 18  # N_b of the rotation network
@@ -101,6 +106,12 @@ class AugmentConfig:
             raise ValueError(
                 f"vision_offset_mm must lie in [0, {MAX_VISION_OFFSET_MM}] (a larger offset "
                 f"shows the camera patch's border), not {offset}"
+            )
+        low, high = self.blur_sigma_mm
+        if not 0.0 <= self.blur_share <= 1.0 or not 0.0 < low <= high <= MAX_BLUR_SIGMA_MM:
+            raise ValueError(
+                f"blur_share must lie in [0, 1] and blur_sigma_mm be (low, high) with 0 < low <= "
+                f"high <= {MAX_BLUR_SIGMA_MM}, not {self.blur_share} and {self.blur_sigma_mm}"
             )
 
     @property
@@ -155,6 +166,12 @@ def offset_in_disc(rng: np.random.Generator, radius_mm: float) -> npt.NDArray[np
     return np.array([r * math.cos(a), r * math.sin(a)])
 
 
+def _blur_sigma(rng: np.random.Generator, config: AugmentConfig) -> float:
+    """One view's blur sigma in mm: 0 (sharp) or, with ``blur_share``, from ``blur_sigma_mm``."""
+    sigma = float(rng.uniform(*config.blur_sigma_mm))
+    return sigma if rng.random() < config.blur_share else 0.0
+
+
 def draw_params(
     rng: np.random.Generator,
     config: AugmentConfig,
@@ -189,6 +206,10 @@ def draw_params(
     ones = np.array([1.0, 1.0, 1.0, 0.0], np.float32)
     v_color = _jitter_factors(rng, config.vision_jitter) if config.color else ones
     t_color = _jitter_factors(rng, config.tactile_jitter_ranges()) if config.color else ones
+    v_order, t_order = rng.permutation(4), rng.permutation(4)
+    # drawn last and only when on, so a run without blur draws every other parameter as before
+    blurred = geometry and not rotation_pair and config.blur_share > 0.0
+    v_blur, t_blur = (_blur_sigma(rng, config), _blur_sigma(rng, config)) if blurred else (0.0, 0.0)
     return {
         "v_angle": torch.tensor(v_angle, dtype=torch.float32),
         "t_angle": torch.tensor(t_angle % 360.0, dtype=torch.float32),
@@ -198,8 +219,10 @@ def draw_params(
         "t_flip": torch.tensor(t_flip),
         "v_color": torch.from_numpy(v_color),
         "t_color": torch.from_numpy(t_color),
-        "v_order": torch.from_numpy(rng.permutation(4)),
-        "t_order": torch.from_numpy(rng.permutation(4)),
+        "v_order": torch.from_numpy(v_order),
+        "t_order": torch.from_numpy(t_order),
+        "v_blur": torch.tensor(v_blur, dtype=torch.float32),
+        "t_blur": torch.tensor(t_blur, dtype=torch.float32),
         "relative_deg": torch.tensor(relative, dtype=torch.float32),
         "label": torch.tensor(
             int(rotation_label(relative, config.rotation_bins)) if rotation_pair else -1
@@ -341,6 +364,51 @@ def turn_views(
     return F.grid_sample(views, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
 
+# --- blur -------------------------------------------------------------------------------------
+
+
+def blur_kernel(sigma_px: float) -> F32:
+    """A normalised 1-D Gaussian of radius ceil(3 sigma); sigma 0: the identity [1]."""
+    if sigma_px <= 0.0:
+        return np.ones(1, np.float32)
+    radius = math.ceil(3.0 * sigma_px)
+    x = np.arange(-radius, radius + 1, dtype=np.float64)
+    k = np.exp(-0.5 * (x / sigma_px) ** 2)
+    return np.asarray(k / k.sum(), dtype=np.float32)
+
+
+def blur(x: torch.Tensor, sigma_px: torch.Tensor) -> torch.Tensor:
+    """Gaussian blur of (B, C, H, W) with one sigma per sample (pixels; 0: untouched), as two
+    1-D passes with reflected borders: the kernels of :func:`blur_kernel`, zero-padded to the
+    batch's widest, so each sample gets exactly the kernel the OpenCV path uses."""
+    sigmas = [float(s) for s in sigma_px.cpu()]
+    if not any(s > 0.0 for s in sigmas):
+        return x
+    kernels = [blur_kernel(s) for s in sigmas]
+    radius = max(len(k) for k in kernels) // 2
+    taps = np.zeros((len(kernels), 2 * radius + 1), np.float32)
+    for i, k in enumerate(kernels):
+        r = len(k) // 2
+        taps[i, radius - r : radius + r + 1] = k
+    b, c, h, w = x.shape
+    weight = torch.from_numpy(taps).to(x.device).repeat_interleave(c, dim=0)  # (B C, K)
+    flat = x.reshape(1, b * c, h, w)
+    flat = F.pad(flat, (radius, radius, 0, 0), mode="reflect")
+    flat = F.conv2d(flat, weight[:, None, None, :], groups=b * c)
+    flat = F.pad(flat, (0, 0, radius, radius), mode="reflect")
+    flat = F.conv2d(flat, weight[:, None, :, None], groups=b * c)
+    return flat.reshape(b, c, h, w)
+
+
+def _blur_numpy(x: F32, sigma_px: float) -> F32:
+    """:func:`blur` of one (H, W) or (H, W, C) image, by OpenCV."""
+    if sigma_px <= 0.0:
+        return x
+    k = blur_kernel(sigma_px)
+    out = cv2.sepFilter2D(x, cv2.CV_32F, k, k, borderType=cv2.BORDER_REFLECT_101)
+    return np.asarray(out, dtype=np.float32).reshape(x.shape)
+
+
 # --- colour -----------------------------------------------------------------------------------
 
 _GRAY = (0.2989, 0.587, 0.114)  # torchvision's rgb_to_grayscale weights
@@ -454,6 +522,9 @@ def apply_batch(
         config,
         border=config.tactile_border / 255.0,
     )
+    if "v_blur" in p:
+        vision = blur(vision, p["v_blur"] * (config.size / config.field_mm))
+        touch = blur(touch, p["t_blur"] * (config.size / config.field_mm))
     if config.color:
         vision = jitter(vision, p["v_color"], p["v_order"])
         touch = jitter(touch, p["t_color"], p["t_order"])
@@ -591,6 +662,10 @@ def apply_numpy(
     )
     vision = vision_u8.astype(np.float32) * np.float32(1.0 / 255.0)
     touch = touch_u8.astype(np.float32) * np.float32(1.0 / 255.0)
+    if "v_blur" in p:
+        to_px = config.size / config.field_mm
+        vision = _blur_numpy(vision, float(p["v_blur"]) * to_px)
+        touch = _blur_numpy(touch, float(p["t_blur"]) * to_px)
     if config.color:
         vision = _jitter_numpy(vision, p["v_color"], p["v_order"])
         touch = _jitter_numpy(touch, p["t_color"], p["t_order"])

@@ -93,6 +93,7 @@ class EncoderConfig(BaseModel):
 # The largest vision offset that never shows a border: the 32 mm camera patch's half-width less
 # the half-diagonal of the 16 mm view turned any way (16 - 8 sqrt 2 = 4.69 mm).
 MAX_VISION_OFFSET_MM = 4.6
+MAX_BLUR_SIGMA_MM = 2.0  # an eighth of the 16 mm field: a corner's L still shows under it
 
 
 class AugmentationConfig(BaseModel):
@@ -109,6 +110,21 @@ class AugmentationConfig(BaseModel):
         "where in the view a thread, edge or seam lies and must match it by what lies there "
         "(a knot on it, a corner); null: the paper's small shift (0.32 mm). Rotation pairs are "
         "never offset",
+    )
+    blur_share: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="blur each contrastive pair's vision and tactile view, each independently "
+        "with this probability, by a Gaussian of sigma drawn from blur_sigma_mm: a pair with one "
+        "view blurred past its weave (terry loops 1.2-1.8 mm) can only be matched by its shape, "
+        "so the embeddings must carry edges and corners, not texture alone; the rotation "
+        "network's pairs and evaluation views are never blurred. 0: no blur (the paper's set)",
+    )
+    blur_sigma_mm: tuple[float, float] = Field(
+        (0.25, 1.0),
+        strict=False,
+        description="with blur_share: the range sigma (mm) is drawn from uniformly",
     )
     tactile_self_crop: tuple[float, float] = Field(
         (0.5, 0.8),
@@ -128,6 +144,17 @@ class AugmentationConfig(BaseModel):
         "any vision offset) turned, shifted and flipped anew, as tactile_self_crop draws it "
         "for the gel",
     )
+
+    @field_validator("blur_sigma_mm")
+    @classmethod
+    def _sigma_range(cls, value: tuple[float, float]) -> tuple[float, float]:
+        low, high = value
+        if not 0.0 < low <= high <= MAX_BLUR_SIGMA_MM:
+            raise ValueError(
+                f"must be [low, high] with 0 < low <= high <= {MAX_BLUR_SIGMA_MM}, "
+                f"not {list(value)}"
+            )
+        return value
 
     @field_validator("tactile_self_crop", "vision_self_crop")
     @classmethod

@@ -83,6 +83,8 @@ def augment_config(config: TrainingConfig, train: bool) -> AugmentConfig:
         color=train,
         contact_gain=config.encoder.contact_gain,
         vision_offset_mm=config.augment.vision_offset_mm if train else None,
+        blur_share=config.augment.blur_share if train else 0.0,
+        blur_sigma_mm=config.augment.blur_sigma_mm,
     )
 
 

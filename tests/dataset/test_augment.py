@@ -23,7 +23,10 @@ from dataset.augment import (
     adjust_hue,
     adjust_saturation,
     angle_of_blob,
+    apply_batch,
     apply_numpy,
+    blur,
+    blur_kernel,
     contact_image,
     draw_params,
     pair_correspondence,
@@ -89,11 +92,11 @@ def test_colour_ops_equal_torchvision_v2(
         assert (out[i] - theirs(x[i], f)).abs().max() < 1e-5  # type: ignore[operator]
 
 
-@pytest.mark.parametrize("contact_gain", [None, 2.0])
+@pytest.mark.parametrize(("contact_gain", "blur_share"), [(None, 0.0), (2.0, 0.0), (2.0, 0.7)])
 def test_worker_path_and_device_path_give_the_same_pairs(
-    reader: ShardReader, contact_gain: float | None
+    reader: ShardReader, contact_gain: float | None, blur_share: float
 ) -> None:
-    config = AugmentConfig(contact_gain=contact_gain)
+    config = AugmentConfig(contact_gain=contact_gain, blur_share=blur_share)
     cpu = ContrastivePairs(reader, seed=3, config=config)
     device = ContrastivePairs(reader, seed=3, augment="device", config=config)
     positions = [0, 5, 11, 30]
@@ -251,6 +254,75 @@ def test_a_vision_offset_moves_the_camera_content_by_that_much() -> None:
     assert np.linalg.norm(centroids[1] - centroids[0]) == pytest.approx(
         float(np.linalg.norm(shift)), abs=0.3
     )
+
+
+def test_blur_equals_torchvision_gaussian_blur_and_leaves_sigma_zero_alone() -> None:
+    x = torch.rand(3, 2, 40, 40, generator=torch.Generator().manual_seed(0))
+    got = blur(x, torch.tensor([0.0, 1.3, 2.0]))
+    assert torch.equal(got[0], x[0])
+    for i, sigma in ((1, 1.3), (2, 2.0)):
+        size = len(blur_kernel(sigma))
+        want = TF.gaussian_blur(x[i], [size, size], [sigma, sigma])
+        assert torch.allclose(got[i], want, atol=1e-5)
+    assert float(got[2].std()) < float(got[1].std()) < float(x[1].std())
+
+
+def test_blur_is_drawn_per_modality_for_contrastive_pairs_only() -> None:
+    config = AugmentConfig(blur_share=0.5, blur_sigma_mm=(0.3, 0.9))
+    rng = np.random.default_rng(4)
+    pairs = stack_params([draw_params(rng, config, 0.125, 0.125) for _ in range(600)])
+    for key in ("v_blur", "t_blur"):
+        on = pairs[key] > 0
+        assert float(on.float().mean()) == pytest.approx(0.5, abs=0.07)
+        assert float(pairs[key][on].min()) >= 0.3 and float(pairs[key].max()) <= 0.9
+    both = ((pairs["v_blur"] > 0) & (pairs["t_blur"] > 0)).float().mean()
+    assert float(both) == pytest.approx(0.25, abs=0.06)  # independent of each other
+    turns = stack_params(
+        [draw_params(rng, config, 0.125, 0.125, rotation_pair=True) for _ in range(50)]
+    )
+    assert float(turns["v_blur"].abs().max()) == float(turns["t_blur"].abs().max()) == 0.0
+    still = draw_params(rng, replace(config, geometry=False), 0.125, 0.125)
+    assert float(still["v_blur"]) == float(still["t_blur"]) == 0.0
+    with pytest.raises(ValueError, match="blur_share"):
+        AugmentConfig(blur_share=1.5)
+
+
+def test_blur_draws_every_other_parameter_as_without_it() -> None:
+    plain, blurred = AugmentConfig(), AugmentConfig(blur_share=1.0)
+    a = draw_params(np.random.default_rng(9), plain, 0.125, 0.125)
+    b = draw_params(np.random.default_rng(9), blurred, 0.125, 0.125)
+    for key in a:
+        if key not in ("v_blur", "t_blur"):
+            assert torch.equal(a[key], b[key]), key
+    assert float(b["v_blur"]) > 0 and float(b["t_blur"]) > 0
+
+
+def test_a_blurred_view_loses_the_weave_and_keeps_the_edge_on_both_paths() -> None:
+    """A weave of 1.5 mm beside a step edge: sigma 1 mm wipes the weave, the step stays."""
+    config = AugmentConfig(color=False, translate=0.0, hflip_p=0.0, rotation_deg=0.0)
+    u = np.arange(256) * 0.125  # mm across the 32 mm camera patch
+    weave = 60.0 * np.sin(2 * np.pi * u / 1.5)
+    camera = np.clip(np.where(u < 16.0, 70.0, 180.0)[None, :] + weave[None, :], 0, 255)
+    camera = np.repeat(camera, 256, axis=0).astype(np.uint8)
+    tac, tac_mm = prescale(np.full((320, 240, 3), 100, np.uint8), 0.05, config)
+    sharp = draw_params(np.random.default_rng(0), config, 0.125, tac_mm)
+    soft = {**sharp, "v_blur": torch.tensor(1.0), "t_blur": torch.tensor(1.0)}
+    rows = []
+    for params in (sharp, soft):
+        vision, touch = apply_numpy(camera, tac, params, config)
+        rows.append(vision[0, 64].numpy())
+        gpu_vision, gpu_touch = apply_batch(
+            torch.from_numpy(camera)[None],
+            torch.from_numpy(tac)[None],
+            stack_params([params]),
+            config,
+        )
+        assert torch.allclose(gpu_vision[0], vision, atol=2e-3)
+        assert torch.allclose(gpu_touch[0], touch, atol=2e-3)
+    sharp_row, soft_row = rows
+    left, right = slice(8, 40), slice(88, 120)  # weave only, away from the step at 64
+    assert sharp_row[left].std() > 0.15 and soft_row[left].std() < 0.01
+    assert soft_row[right].mean() - soft_row[left].mean() > 0.35  # the edge is still there
 
 
 def test_a_second_tactile_view_is_a_smaller_crop_of_the_same_contact() -> None:

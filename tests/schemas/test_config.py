@@ -152,6 +152,10 @@ def test_backend_chosen_by_name_from_config(tmp_path: Path) -> None:
             r"training\.augment\.vision_offset_mm: Input should be less than or equal to 4\.6",
         ),
         (
+            "[training.augment]\nblur_sigma_mm = [1.0, 3.0]\n",
+            r"training\.augment\.blur_sigma_mm: .*must be \[low, high\] with 0 < low <= high <= 2",
+        ),
+        (
             "[training.loss]\npaste_share = 0.25\ntactile_self_weight = 1.0\n",
             r"training\.loss: .*paste_share cannot be combined with tactile_self_weight",
         ),

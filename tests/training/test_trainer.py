@@ -307,6 +307,19 @@ def test_the_vision_offset_reaches_training_views_only() -> None:
     assert augment_config(plain, train=True).vision_offset_mm is None
 
 
+def test_the_blur_reaches_training_views_only() -> None:
+    from schemas.config import validate_config
+    from schemas.training import TrainingConfig
+    from training.data import augment_config
+
+    config = validate_config(
+        TrainingConfig, {"augment": {"blur_share": 0.5, "blur_sigma_mm": [0.5, 1.5]}}
+    )
+    train = augment_config(config, train=True)
+    assert (train.blur_share, train.blur_sigma_mm) == (0.5, (0.5, 1.5))
+    assert augment_config(config, train=False).blur_share == 0.0
+
+
 @pytest.mark.parametrize(
     ("loss", "option"),
     [
