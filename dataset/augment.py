@@ -115,6 +115,11 @@ class AugmentConfig:
             )
 
     @property
+    def px_per_mm(self) -> float:
+        """The output views' scale."""
+        return self.size / self.field_mm
+
+    @property
     def bin_deg(self) -> float:
         return 360.0 / self.rotation_bins
 
@@ -522,9 +527,8 @@ def apply_batch(
         config,
         border=config.tactile_border / 255.0,
     )
-    if "v_blur" in p:
-        vision = blur(vision, p["v_blur"] * (config.size / config.field_mm))
-        touch = blur(touch, p["t_blur"] * (config.size / config.field_mm))
+    vision = blur(vision, p["v_blur"] * config.px_per_mm)
+    touch = blur(touch, p["t_blur"] * config.px_per_mm)
     if config.color:
         vision = jitter(vision, p["v_color"], p["v_order"])
         touch = jitter(touch, p["t_color"], p["t_order"])
@@ -662,10 +666,8 @@ def apply_numpy(
     )
     vision = vision_u8.astype(np.float32) * np.float32(1.0 / 255.0)
     touch = touch_u8.astype(np.float32) * np.float32(1.0 / 255.0)
-    if "v_blur" in p:
-        to_px = config.size / config.field_mm
-        vision = _blur_numpy(vision, float(p["v_blur"]) * to_px)
-        touch = _blur_numpy(touch, float(p["t_blur"]) * to_px)
+    vision = _blur_numpy(vision, float(p["v_blur"]) * config.px_per_mm)
+    touch = _blur_numpy(touch, float(p["t_blur"]) * config.px_per_mm)
     if config.color:
         vision = _jitter_numpy(vision, p["v_color"], p["v_order"])
         touch = _jitter_numpy(touch, p["t_color"], p["t_order"])
