@@ -67,9 +67,14 @@ class CameraBoth(ContrastivePairs):
 class TactileBoth(ContrastivePairs):
     """The tactile image (as the config prepares it) for both: grey for the vision encoder."""
 
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        # read here, not in _frames: _raw runs _frames with the contact image switched off
+        self.contact_gain = self.config.contact_gain
+
     def _frames(self, index: int) -> tuple[np.ndarray, float, np.ndarray, float]:
         _, tactile, record = self.reader.images(index)
-        gain = self.config.contact_gain
+        gain = self.contact_gain
         if gain is not None:
             tactile = contact_image(tactile, self.reader.no_contact_frame(index), gain)
         grey = (tactile.astype(np.float32) @ _GREY).astype(np.uint8)
@@ -110,7 +115,8 @@ def run_mode(
     reader = store.reader(manifest)
     train = reader.indices_of_rounds(manifest.splits.train)
     held = reader.indices_of_rounds(manifest.splits.test)
-    kind = {"camera": CameraBoth, "tactile": TactileBoth}.get(mode, ContrastivePairs)
+    kinds: dict[str, type[ContrastivePairs]] = {"camera": CameraBoth, "tactile": TactileBoth}
+    kind = kinds.get(mode, ContrastivePairs)
     fit, view = augment_config(cfg, True), augment_config(cfg, False)
 
     def pairs(indices: list[int], aug: AugmentConfig) -> ContrastivePairs:
