@@ -47,16 +47,12 @@ MODES = ("cross", "cross_raw", "camera", "tactile")
 _GREY = np.array([0.299, 0.587, 0.114], np.float32)
 
 
-class CameraBoth(ContrastivePairs):
-    """The camera image for both encoders (replicated to RGB for the tactile one)."""
-
-    def _frames(self, index: int) -> tuple[np.ndarray, float, np.ndarray, float]:
-        camera, _, record = self.reader.images(index)
-        mm = record.camera_mm_per_px
-        return camera, mm, np.repeat(camera[..., None], 3, axis=2), mm
+class _OwnFrames(ContrastivePairs):
+    """A mode whose ``_frames`` make both views as they should reach the encoders: the base
+    ``_raw`` makes no contact image of its tactile view (a camera image has no DIGIT background
+    to take; a contact image is not taken twice)."""
 
     def _raw(self, position: int) -> tuple[np.ndarray, np.ndarray, Any]:
-        # the tactile side is a camera image: no contact image of it against a DIGIT background
         config, self.config = self.config, _without_contact(self.config)
         try:
             return super()._raw(position)
@@ -64,7 +60,16 @@ class CameraBoth(ContrastivePairs):
             self.config = config
 
 
-class TactileBoth(ContrastivePairs):
+class CameraBoth(_OwnFrames):
+    """The camera image for both encoders (replicated to RGB for the tactile one)."""
+
+    def _frames(self, index: int) -> tuple[np.ndarray, float, np.ndarray, float]:
+        camera, _, record = self.reader.images(index)
+        mm = record.camera_mm_per_px
+        return camera, mm, np.repeat(camera[..., None], 3, axis=2), mm
+
+
+class TactileBoth(_OwnFrames):
     """The tactile image (as the config prepares it) for both: grey for the vision encoder."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
@@ -80,13 +85,6 @@ class TactileBoth(ContrastivePairs):
         grey = (tactile.astype(np.float32) @ _GREY).astype(np.uint8)
         mm = record.tactile_mm_per_px
         return grey, mm, tactile, mm
-
-    def _raw(self, position: int) -> tuple[np.ndarray, np.ndarray, Any]:
-        config, self.config = self.config, _without_contact(self.config)
-        try:  # the contact image is made in _frames already
-            return super()._raw(position)
-        finally:
-            self.config = config
 
 
 def _without_contact(config: AugmentConfig) -> AugmentConfig:
