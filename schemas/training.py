@@ -148,21 +148,27 @@ class AugmentationConfig(BaseModel):
     @field_validator("blur_sigma_mm")
     @classmethod
     def _sigma_range(cls, value: tuple[float, float]) -> tuple[float, float]:
-        low, high = value
-        if not 0.0 < low <= high <= MAX_BLUR_SIGMA_MM:
-            raise ValueError(
-                f"must be [low, high] with 0 < low <= high <= {MAX_BLUR_SIGMA_MM}, "
-                f"not {list(value)}"
-            )
-        return value
+        return _ordered_range(value, floor=0.0, ceiling=MAX_BLUR_SIGMA_MM, floor_open=True)
 
     @field_validator("tactile_self_crop", "vision_self_crop")
     @classmethod
     def _crop_range(cls, value: tuple[float, float]) -> tuple[float, float]:
-        low, high = value
-        if not 0.1 <= low <= high <= 1.0:
-            raise ValueError(f"must be [low, high] with 0.1 <= low <= high <= 1, not {list(value)}")
-        return value
+        return _ordered_range(value, floor=0.1, ceiling=1.0)
+
+
+def _ordered_range(
+    value: tuple[float, float], *, floor: float, ceiling: float, floor_open: bool = False
+) -> tuple[float, float]:
+    """``value`` if it is [low, high] with floor <= low <= high <= ceiling (floor < low if open)."""
+    low, high = value
+    above_floor = floor < low if floor_open else floor <= low
+    if not (above_floor and low <= high <= ceiling):
+        bound = "<" if floor_open else "<="
+        raise ValueError(
+            f"must be [low, high] with {floor:g} {bound} low <= high <= {ceiling:g}, "
+            f"not {list(value)}"
+        )
+    return value
 
 
 class LossConfig(BaseModel):

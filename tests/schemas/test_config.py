@@ -156,6 +156,11 @@ def test_backend_chosen_by_name_from_config(tmp_path: Path) -> None:
             r"training\.augment\.blur_sigma_mm: .*must be \[low, high\] with 0 < low <= high <= 2",
         ),
         (
+            "[training.augment]\nvision_self_crop = [0.8, 0.5]\n",
+            r"training\.augment\.vision_self_crop: .*must be \[low, high\] with "
+            r"0\.1 <= low <= high <= 1, not \[0\.8, 0\.5\]",
+        ),
+        (
             "[training.loss]\npaste_share = 0.25\ntactile_self_weight = 1.0\n",
             r"training\.loss: .*paste_share cannot be combined with tactile_self_weight",
         ),
