@@ -54,6 +54,21 @@ def test_the_two_stage_configs_continue_one_another() -> None:
     assert stage_one.collector == recipe.collector and stage_one.rig == recipe.rig
 
 
+def test_the_blur_gap_config_changes_only_the_encoders_training() -> None:
+    """ops/quality/blur_gap.toml (BENCHMARKS.md "Blur and the local gap term at 12 epochs"): the
+    quality recipe's collection, networks, optimiser and rotation network, with a 32-d latent,
+    blurred views, margin-weighted relief pastes and the local gap term over them."""
+    recipe = load_config(Settings, REPO / "ops" / "quality" / "cpu.toml", environ={})
+    blur_gap = load_config(Settings, REPO / "ops" / "quality" / "blur_gap.toml", environ={})
+    assert blur_gap.collector == recipe.collector and blur_gap.rig == recipe.rig
+    ours, theirs = blur_gap.training, recipe.training
+    assert (ours.optim, ours.rotation, ours.run) == (theirs.optim, theirs.rotation, theirs.run)
+    assert ours.encoder == theirs.encoder.model_copy(update={"embed_dim": 32})
+    assert ours.augment.blur_share == 0.5 and ours.augment.blur_sigma_mm == (0.25, 1.0)
+    assert (ours.loss.paste_share, ours.loss.paste_margin) == (0.5, 0.5)
+    assert (ours.loss.local_gap_weight, ours.loss.local_gap_neighbours) == (1.0, 8)
+
+
 def test_a_file_extends_another_table_by_table(tmp_path: Path) -> None:
     """``extends``: the base's settings first, the file's over them key by key (arrays and
     values replaced, tables merged), through a chain of bases, under the environment and flags."""
