@@ -861,7 +861,13 @@ def train_and_publish(
             if result.losses:
                 metrics["train_loss_first_epoch"] = result.losses[0]
                 metrics["train_loss_last_epoch"] = result.losses[-1]
-            with_rotation = config.rotation.enabled and data.rotation_train is not None
+            # no epochs and no parent's weights: the network would be published as its random
+            # start, and the tasks would read it as trained
+            with_rotation = (
+                config.rotation.enabled
+                and data.rotation_train is not None
+                and (config.rotation.optim.epochs > 0 or "rotation" in seeded)
+            )
             if with_rotation:
                 assert data.rotation_train is not None
                 rotation = RotationPhase(config, init_weights="rotation" not in seeded)

@@ -277,6 +277,35 @@ def test_networks_a_parent_starts_never_load_the_configured_weights(tmp_path: Pa
     )
 
 
+def test_a_rotation_network_with_no_epochs_comes_only_from_a_parent(tmp_path: Path) -> None:
+    """``[training.rotation.optim] epochs = 0`` trains no rotation network: from scratch none is
+    published (its random start would read as a trained network in Table III), and its
+    configured weights are never read; from a parent, the parent's network is kept as it was."""
+    missing = str(tmp_path / "never-read.safetensors")
+    config = tiny_config(
+        optim={"epochs": 1},
+        rotation={"pretrained": missing, "optim": {"lr": 3e-3, "epochs": 0, "batch_size": 32}},
+    )
+    data = TrainingData(
+        SyntheticPairs(64, SIZE),
+        rotation_train=SyntheticRotations(64, config.rotation.bins, SIZE),
+    )
+    scratch = train_and_publish(config, data, tmp_path / "scratch", tmp_path / "reg")
+    assert scratch is not None and set(scratch.networks) == {"vision", "tactile"}
+    assert scratch.model.rotation_backbone is None
+    assert load_checkpoint(tmp_path / "reg", scratch.version, tmp_path / "cache").rotation is None
+
+    parent = tiny_networks()
+    seeded = train_and_publish(
+        config, data, tmp_path / "seeded", tmp_path / "reg", initial=parent, parent_version="v0001"
+    )
+    assert seeded is not None and "rotation" in seeded.networks
+    rotation = load_checkpoint(tmp_path / "reg", seeded.version, tmp_path / "cache").rotation
+    assert rotation is not None
+    for name, tensor in rotation.state_dict().items():
+        assert torch.equal(tensor, parent["rotation"][name]), name
+
+
 def test_the_tactile_input_chooses_contact_images_or_raw_frames() -> None:
     """`tactile_input = "frame"` (expressible in TOML, unlike a null gain) gives the raw frames,
     in training and in the checkpoint's spec that task runners prepare frames from."""
