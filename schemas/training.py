@@ -468,6 +468,17 @@ class RotationConfig(BaseModel):
     )
     optim: RotationOptimConfig = Field(default_factory=RotationOptimConfig)
 
+    def publishes_network(self, from_parent: bool) -> bool:
+        """Whether a run publishes a rotation network: one it trains, or its parent's kept as
+        it was; never the random start of a run with no epochs (the tasks would read it as
+        trained)."""
+        return self.enabled and (self.optim.epochs > 0 or from_parent)
+
+    def reads_start_weights(self, from_parent: bool) -> bool:
+        """Whether a run reads the network's configured start (``pretrained``): only one that
+        trains it from no parent's weights."""
+        return self.enabled and self.optim.epochs > 0 and not from_parent
+
     @model_validator(mode="after")
     def _half_turn_needs_even_bins(self) -> RotationConfig:
         if self.period_deg == 180 and self.bins % 2:

@@ -132,7 +132,7 @@ def prepare(config: TrainingConfig, seeded: Collection[str] = ()) -> None:
     wanted = []
     if not {"vision", "tactile"} <= set(seeded):
         wanted.append((config.encoder.pretrained, config.encoder.backbone))
-    if config.rotation.enabled and config.rotation.optim.epochs > 0 and "rotation" not in seeded:
+    if config.rotation.reads_start_weights(from_parent="rotation" in seeded):
         wanted.append((config.rotation.pretrained, config.rotation.backbone))
     for pretrained, backbone in wanted:
         if pretrained == IMAGENET:

@@ -861,12 +861,8 @@ def train_and_publish(
             if result.losses:
                 metrics["train_loss_first_epoch"] = result.losses[0]
                 metrics["train_loss_last_epoch"] = result.losses[-1]
-            # no epochs and no parent's weights: the network would be published as its random
-            # start, and the tasks would read it as trained
-            with_rotation = (
-                config.rotation.enabled
-                and data.rotation_train is not None
-                and (config.rotation.optim.epochs > 0 or "rotation" in seeded)
+            with_rotation = data.rotation_train is not None and config.rotation.publishes_network(
+                from_parent="rotation" in seeded
             )
             if with_rotation:
                 assert data.rotation_train is not None

@@ -233,6 +233,26 @@ def test_missing_file_is_a_clear_error(tmp_path: Path) -> None:
         load_config(Settings, tmp_path / "nope.toml", environ={})
 
 
+@pytest.mark.parametrize(
+    ("enabled", "epochs", "from_parent", "publishes", "reads_start"),
+    [
+        (True, 2, False, True, True),  # trained from its configured start
+        (True, 2, True, True, False),  # trained on from the parent's network
+        (True, 0, True, True, False),  # the parent's network kept as it was
+        (True, 0, False, False, False),  # nothing trained, no parent: no random start published
+        (False, 2, True, False, False),
+    ],
+)
+def test_when_a_run_publishes_and_starts_a_rotation_network(
+    enabled: bool, epochs: int, from_parent: bool, publishes: bool, reads_start: bool
+) -> None:
+    from schemas.training import RotationConfig, RotationOptimConfig
+
+    rotation = RotationConfig(enabled=enabled, optim=RotationOptimConfig(epochs=epochs))
+    assert rotation.publishes_network(from_parent) is publishes
+    assert rotation.reads_start_weights(from_parent) is reads_start
+
+
 def test_partial_rotation_optim_table_keeps_the_rotation_batch(tmp_path: Path) -> None:
     from schemas.training import TrainingConfig
 
