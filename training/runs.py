@@ -6,10 +6,10 @@ the rule of :mod:`training.gate` decides (for a watched run that continues a par
 continuation the user asked for, ``ssvtp train --from``, is published either way) and the staged
 files are published to the real registry under the run's id, or not at all.
 
-The run directory is a pure function of (dataset version, training configuration, parent):
-running the same command again after a kill resumes the same run, and a run already published
-publishes nothing new (the registry's run-id idempotence). A declined run is remembered in
-``RUN/decision.json`` and not trained again.
+The run directory is a pure function of (dataset version, training configuration but its
+progress bars, parent): running the same command again after a kill resumes the same run, and a
+run already published publishes nothing new (the registry's run-id idempotence). A declined run
+is remembered in ``RUN/decision.json`` and not trained again.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ class RunResult:
 
 
 def config_digest(config: TrainingConfig) -> str:
-    text = json.dumps(config.model_dump(mode="json"), sort_keys=True)
+    text = json.dumps(config.run_identity(), sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:10]
 
 

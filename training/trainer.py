@@ -46,6 +46,7 @@ from schemas.training import (
     ModelSpec,
     OptimConfig,
     TrainingConfig,
+    run_identity_of,
 )
 from training import checkpoint_io
 from training.data_contract import (
@@ -738,13 +739,13 @@ def code_version() -> str:
 def _run_identity(run_dir: Path, config: TrainingConfig, ctx: DistContext) -> str:
     """The run's id, created on its first start; a resume with another config is refused."""
     path = run_dir / RUN_JSON
-    wanted = config.model_dump(mode="json")
+    wanted = config.run_identity()
     if ctx.is_main and not path.exists():
         run_dir.mkdir(parents=True, exist_ok=True)
         checkpoint_io.atomic_write_json(path, {"run_id": uuid.uuid4().hex, "config": wanted})
     ctx.barrier()
     saved = json.loads(path.read_text())
-    if saved["config"] != wanted:
+    if run_identity_of(saved["config"]) != wanted:
         raise TrainingError(
             f"{run_dir} holds a run with another training configuration; resume it with the "
             "same configuration or choose a new run directory"

@@ -248,6 +248,22 @@ def test_resuming_with_another_config_is_refused(tmp_path: Path) -> None:
     assert Registry(tmp_path / "reg").versions() == ["v0001"]
 
 
+def test_a_run_resumes_without_its_progress_bars(tmp_path: Path) -> None:
+    """Progress bars are how a run shows itself, not what it computes: a run started at a
+    terminal resumes under nohup with --no-progress, in the same run directory."""
+    from training.runs import config_digest
+
+    shown = tiny_config(optim={"epochs": 1}, rotation={"enabled": False}, run={"progress": True})
+    quiet = tiny_config(optim={"epochs": 1}, rotation={"enabled": False})  # progress off
+    assert config_digest(shown) == config_digest(quiet)
+    other = tiny_config(optim={"epochs": 1}, rotation={"enabled": False}, run={"seed": 1})
+    assert config_digest(other) != config_digest(shown)
+    data = TrainingData(SyntheticPairs(64, SIZE))
+    first = train_and_publish(shown, data, tmp_path / "run", tmp_path / "reg")
+    again = train_and_publish(quiet, data, tmp_path / "run", tmp_path / "reg")
+    assert first is not None and again is not None and again.version == first.version
+
+
 def test_networks_a_parent_starts_never_load_the_configured_weights(tmp_path: Path) -> None:
     """A run seeded by a parent (``ssvtp train --from``) does not read ``pretrained``: the parent's
     weights replace them, so a missing file (or an ImageNet download) must not stop it."""
