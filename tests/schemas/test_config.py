@@ -15,8 +15,9 @@ def test_example_config_loads() -> None:
 
 
 def test_quality_run_configs_load() -> None:
-    """ops/quality/cpu.toml is the quality checkpoint's recipe BENCHMARKS.md reports, collection
-    included; tiny96.toml is v0001's networks."""
+    """ops/quality/cpu.toml is the quality checkpoint's collection and base recipe (its own
+    training the earlier quality checkpoint BENCHMARKS.md reports); tiny96.toml is v0001's
+    networks."""
     settings = load_config(Settings, REPO / "ops" / "quality" / "cpu.toml", environ={})
     training = settings.training
     assert (training.encoder.backbone, training.encoder.input_size) == ("resnet10_narrow", 96)
@@ -55,9 +56,10 @@ def test_the_two_stage_configs_continue_one_another() -> None:
 
 
 def test_the_blur_gap_config_changes_only_the_encoders_training() -> None:
-    """ops/quality/blur_gap.toml (BENCHMARKS.md "Blur and the local gap term at 12 epochs"): the
-    quality recipe's collection, networks, optimiser and rotation network, with a 32-d latent,
-    blurred views, margin-weighted relief pastes and the local gap term over them."""
+    """ops/quality/blur_gap.toml, the quality checkpoint (BENCHMARKS.md "The quality checkpoint:
+    blur_gap.toml remade from nothing"): cpu.toml's collection, networks, optimiser and rotation
+    network, with a 32-d latent, blurred views, margin-weighted relief pastes and the local gap
+    term over them."""
     recipe = load_config(Settings, REPO / "ops" / "quality" / "cpu.toml", environ={})
     blur_gap = load_config(Settings, REPO / "ops" / "quality" / "blur_gap.toml", environ={})
     assert blur_gap.collector == recipe.collector and blur_gap.rig == recipe.rig
