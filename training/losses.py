@@ -178,7 +178,12 @@ def local_gap_spread(vision: torch.Tensor, tactile: torch.Tensor, neighbours: in
                 for i in range(0, len(where), 1024)
             ]
         )
-    local = gap[near].mean(1)
+        # the neighbourhood means as a matrix product, not gap[near].mean(1): the indexing's
+        # backward accumulates in an order that varies run to run at two or more threads
+        weights = torch.zeros(len(gap), len(gap), device=gap.device)
+        weights.scatter_(1, near, 1.0 / k)
+    with torch.autocast(device_type=gap.device.type, enabled=False):  # the gaps stay float32
+        local = weights @ gap
     return (local - gap.mean(0)).pow(2).sum(-1).mean()
 
 

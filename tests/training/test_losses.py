@@ -377,3 +377,24 @@ def test_the_local_gap_spread_of_a_large_set_is_the_same_by_blocks() -> None:
     gap = vision - tactile
     whole = (gap[near].mean(1) - gap.mean(0)).pow(2).sum(-1).mean()
     assert local_gap_spread(vision, tactile, 8).item() == pytest.approx(whole.item(), rel=1e-6)
+
+
+def test_the_local_gap_spread_s_gradient_is_the_same_run_to_run_at_two_threads() -> None:
+    """Indexing the gaps by their neighbours (gap[near]) accumulated its gradient in an order
+    that varied run to run at two threads, so no two CPU trainings agreed past a few steps."""
+    generator = torch.Generator().manual_seed(0)
+    vision_start = torch.randn(384, 32, generator=generator)
+    tactile_start = torch.randn(384, 32, generator=generator)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        grads = []
+        for _ in range(5):
+            vision = vision_start.clone().requires_grad_(True)
+            tactile = tactile_start.clone().requires_grad_(True)
+            local_gap_spread(vision, tactile, 8).backward()
+            assert vision.grad is not None and tactile.grad is not None
+            grads.append(torch.cat([vision.grad, tactile.grad]))
+    finally:
+        torch.set_num_threads(threads)
+    assert all(torch.equal(grads[0], g) for g in grads[1:])
