@@ -392,7 +392,7 @@ def test_the_local_gap_spread_s_gradient_is_the_same_run_to_run_at_two_threads()
         for _ in range(5):
             vision = vision_start.clone().requires_grad_(True)
             tactile = tactile_start.clone().requires_grad_(True)
-            local_gap_spread(vision, tactile, 8).backward()
+            local_gap_spread(vision, tactile, 8).backward()  # type: ignore[no-untyped-call]
             assert vision.grad is not None and tactile.grad is not None
             grads.append(torch.cat([vision.grad, tactile.grad]))
     finally:
