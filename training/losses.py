@@ -159,6 +159,25 @@ def squared_modality_gap(vision: torch.Tensor, tactile: torch.Tensor) -> torch.T
     return (vision.float().mean(0) - tactile.float().mean(0)).pow(2).sum()
 
 
+_ROW_BLOCK = 1024  # rows of a pairwise matrix built at once
+
+
+def _neighbourhood_means(
+    gap: torch.Tensor, where: torch.Tensor, queries: torch.Tensor, k: int
+) -> torch.Tensor:
+    """The mean gap over each query's ``k`` nearest pairs by ``where`` (a query is a row of
+    ``where``, so its own pair is among them).
+
+    A product with a fixed 1/k weight matrix, not ``gap[near].mean(1)``: the indexing's
+    backward accumulates in an order that varies run to run at two or more threads."""
+    with torch.no_grad():
+        near = (queries @ where.T).topk(k, dim=1).indices
+        weights = torch.zeros(len(queries), len(gap), device=gap.device)
+        weights.scatter_(1, near, 1.0 / k)
+    with torch.autocast(device_type=gap.device.type, enabled=False):  # the gaps stay float32
+        return weights @ gap
+
+
 def local_gap_spread(vision: torch.Tensor, tactile: torch.Tensor, neighbours: int) -> torch.Tensor:
     """The mean squared distance between each pair's local gap and the batch's gap.
 
@@ -171,19 +190,14 @@ def local_gap_spread(vision: torch.Tensor, tactile: torch.Tensor, neighbours: in
     k = min(neighbours, gap.shape[0])
     with torch.no_grad():
         where = F.normalize(vision.float() + tactile.float(), dim=-1)
-        # by blocks of rows: validation calls this on every held-out pair at once
-        near = torch.cat(
-            [
-                (where[i : i + 1024] @ where.T).topk(k, dim=1).indices
-                for i in range(0, len(where), 1024)
-            ]
-        )
-        # the neighbourhood means as a matrix product, not gap[near].mean(1): the indexing's
-        # backward accumulates in an order that varies run to run at two or more threads
-        weights = torch.zeros(len(gap), len(gap), device=gap.device)
-        weights.scatter_(1, near, 1.0 / k)
-    with torch.autocast(device_type=gap.device.type, enabled=False):  # the gaps stay float32
-        local = weights @ gap
+    # by blocks of rows: validation calls this on every held-out pair at once, so no B x B
+    # matrix is built (a training batch is one block)
+    local = torch.cat(
+        [
+            _neighbourhood_means(gap, where, where[start : start + _ROW_BLOCK], k)
+            for start in range(0, len(gap), _ROW_BLOCK)
+        ]
+    )
     return (local - gap.mean(0)).pow(2).sum(-1).mean()
 
 

@@ -379,6 +379,17 @@ def test_the_local_gap_spread_of_a_large_set_is_the_same_by_blocks() -> None:
     assert local_gap_spread(vision, tactile, 8).item() == pytest.approx(whole.item(), rel=1e-6)
 
 
+def test_the_local_gap_spread_of_a_large_set_builds_no_square_matrix() -> None:
+    # 3000 held-out pairs: a 3000 x 3000 float32 matrix is 36 MB, one block of rows 12 MB
+    generator = torch.Generator().manual_seed(0)
+    vision = torch.randn(3000, 8, generator=generator)
+    tactile = torch.randn(3000, 8, generator=generator)
+    with torch.profiler.profile(profile_memory=True) as profile, torch.no_grad():
+        local_gap_spread(vision, tactile, 8)
+    largest = max(event.cpu_memory_usage for event in profile.events())
+    assert 0 < largest < 3000 * 3000 * 4
+
+
 def test_the_local_gap_spread_s_gradient_is_the_same_run_to_run_at_two_threads() -> None:
     """Indexing the gaps by their neighbours (gap[near]) accumulated its gradient in an order
     that varied run to run at two threads, so no two CPU trainings agreed past a few steps."""
