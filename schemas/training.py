@@ -529,15 +529,12 @@ class TrainingConfig(BaseModel):
     validation: ValidationConfig = Field(default_factory=ValidationConfig)
     run: RunConfig = Field(default_factory=RunConfig)
 
-    def run_identity(self) -> dict[str, Any]:
-        """What names a run and must match on its resume: the whole configuration but how it
-        shows progress (a run started at a terminal resumes under nohup with ``--no-progress``)."""
-        return run_identity_of(self.model_dump(mode="json"))
 
-
-def run_identity_of(dumped: dict[str, Any]) -> dict[str, Any]:
-    """:meth:`TrainingConfig.run_identity` of a dumped configuration (a run directory's saved
-    one, which may still carry ``progress``)."""
+def run_identity(dumped: dict[str, Any]) -> dict[str, Any]:
+    """What names a run and must match on its resume, from its dumped configuration (a
+    config's ``model_dump(mode="json")``, or a run directory's saved one): the whole
+    configuration but how it shows progress (a run started at a terminal resumes under nohup
+    with ``--no-progress``)."""
     run = {k: v for k, v in dumped.get("run", {}).items() if k != "progress"}
     return {**dumped, "run": run}
 

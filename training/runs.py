@@ -22,7 +22,7 @@ from typing import Any
 
 from torch import nn
 
-from schemas.training import CheckpointManifest, TrainingConfig
+from schemas.training import CheckpointManifest, TrainingConfig, run_identity
 from training import checkpoint_io
 from training.checkpoint_io import load_tensors
 from training.data import Built, TrainingDataError
@@ -44,7 +44,7 @@ class RunResult:
 
 
 def config_digest(config: TrainingConfig) -> str:
-    text = json.dumps(config.run_identity(), sort_keys=True)
+    text = json.dumps(run_identity(config.model_dump(mode="json")), sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:10]
 
 

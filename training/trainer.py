@@ -46,7 +46,7 @@ from schemas.training import (
     ModelSpec,
     OptimConfig,
     TrainingConfig,
-    run_identity_of,
+    run_identity,
 )
 from training import checkpoint_io
 from training.data_contract import (
@@ -736,16 +736,16 @@ def code_version() -> str:
         return base
 
 
-def _run_identity(run_dir: Path, config: TrainingConfig, ctx: DistContext) -> str:
+def _run_id(run_dir: Path, config: TrainingConfig, ctx: DistContext) -> str:
     """The run's id, created on its first start; a resume with another config is refused."""
     path = run_dir / RUN_JSON
-    wanted = config.run_identity()
+    wanted = run_identity(config.model_dump(mode="json"))
     if ctx.is_main and not path.exists():
         run_dir.mkdir(parents=True, exist_ok=True)
         checkpoint_io.atomic_write_json(path, {"run_id": uuid.uuid4().hex, "config": wanted})
     ctx.barrier()
     saved = json.loads(path.read_text())
-    if run_identity_of(saved["config"]) != wanted:
+    if run_identity(saved["config"]) != wanted:
         raise TrainingError(
             f"{run_dir} holds a run with another training configuration; resume it with the "
             "same configuration or choose a new run directory"
@@ -840,7 +840,7 @@ def train_and_publish(
         torch.manual_seed(config.run.seed)
         if config.run.threads:
             torch.set_num_threads(config.run.threads)
-        run_id = _run_identity(run_dir, config, ctx)
+        run_id = _run_id(run_dir, config, ctx)
         log = MetricsLog(run_dir, enabled=ctx.is_main)
         try:
             seeded = set(initial or {})  # networks a parent's weights start
