@@ -143,7 +143,12 @@ def embedding_map(
     for i in range(n):
         cv2.circle(canvas, tuple(points[i]), 3, colour(i), -1)
         cv2.circle(canvas, tuple(points[n + i]), 5, colour(i), 1)
-    legend = list(KIND_COLOURS) if known else [f"round {r}" for r in palette[:20]]
+    shown = {t.kind for t in truth}
+    legend = (
+        [kind for kind in KIND_COLOURS if kind in shown]
+        if known
+        else [f"round {r}" for r in palette[:20]]
+    )
     for k, name in enumerate(legend):
         c = KIND_COLOURS[name] if known else colour(list(rounds).index(palette[k]))
         cv2.circle(canvas, (size + 20, 30 + 24 * k), 6, c, -1)

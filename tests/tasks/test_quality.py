@@ -15,6 +15,7 @@ import torch
 
 from dataset.versions import DatasetStore, create_version
 from tasks.quality import PairTruth, label_pairs, retrieval_by_kind, rotation_accuracy_by_truth
+from tasks.quality_figures import KIND_COLOURS, embedding_map
 from tests.sim_data import collect_sim_shards
 from tests.training.conftest import REPO, draft_fields, subprocess_env, tiny_config, tiny_networks
 from training.registry import Registry
@@ -96,6 +97,20 @@ def test_a_half_turn_network_is_scored_on_the_half_turn_only() -> None:
     r = rotation_accuracy_by_truth(predicted, labels, truth, bins=18, period_deg=180)
     assert r["rotation_within1_mod180"] == 0.75 and r["oriented_within1_mod180"] == 1.0
     assert "rotation_within1" not in r and "oriented_within1" not in r
+
+
+def test_the_embedding_map_s_legend_lists_the_kinds_it_shows() -> None:
+    truth = [PairTruth("base", "base", False)] * 4 + [
+        PairTruth("felt", f"unique-{i}", True) for i in range(4)
+    ]
+    vision = torch.nn.functional.normalize(
+        torch.randn(8, 16, generator=torch.Generator().manual_seed(0)), dim=-1
+    )
+    canvas = embedding_map(vision, vision.flip(0), truth, [0] * 8)
+    # the legend's dots: one row of 24 px each, at x = 740 beside the 720 px map
+    dots = [tuple(int(c) for c in canvas[30 + 24 * k, 740]) for k in range(len(KIND_COLOURS))]
+    assert dots[:2] == [KIND_COLOURS["base"], KIND_COLOURS["felt"]]
+    assert dots[2:] == [(255, 255, 255)] * (len(KIND_COLOURS) - 2)
 
 
 def _nontrivial_png(path: Path) -> np.ndarray:
