@@ -71,6 +71,22 @@ def test_the_blur_gap_config_changes_only_the_encoders_training() -> None:
     assert (ours.loss.local_gap_weight, ours.loss.local_gap_neighbours) == (1.0, 8)
 
 
+def test_the_paste_margin_config_changes_only_the_pasted_pairs_margin() -> None:
+    """ops/quality/paste_margin1.toml: blur_gap.toml with the pasted pairs' margin at the most
+    the config allows, and nothing else changed."""
+    blur_gap = load_config(Settings, REPO / "ops" / "quality" / "blur_gap.toml", environ={})
+    margin = load_config(Settings, REPO / "ops" / "quality" / "paste_margin1.toml", environ={})
+    assert margin.training.loss.paste_margin == 1.0
+    changed = margin.model_copy(
+        update={
+            "training": margin.training.model_copy(
+                update={"loss": margin.training.loss.model_copy(update={"paste_margin": 0.5})}
+            )
+        }
+    )
+    assert changed == blur_gap
+
+
 def test_a_file_extends_another_table_by_table(tmp_path: Path) -> None:
     """``extends``: the base's settings first, the file's over them key by key (arrays and
     values replaced, tables merged), through a chain of bases, under the environment and flags."""
