@@ -319,6 +319,23 @@ class LossConfig(BaseModel):
         "far from the pair it was made from, not merely below it (the learned scale is content "
         "with a knot at 0.96 of its thread). 0: the plain InfoNCE. One process only",
     )
+    paste_tactile_weight: float = Field(
+        0.0,
+        ge=0.0,
+        le=100.0,
+        description="with paste_share: this weight times the mean, over the batch's pasted "
+        "pairs, of how far each pasted tactile view's cosine similarity to its recipient's "
+        "tactile view rises above paste_tactile_ceiling (a hinge), added to the loss. The "
+        "anomaly detector compares touch with touch, which paste_margin, across the "
+        "modalities, reaches only through the camera. 0: no such term. One process only",
+    )
+    paste_tactile_ceiling: float = Field(
+        0.0,
+        ge=-1.0,
+        le=1.0,
+        description="with paste_tactile_weight: the cosine similarity between a pasted "
+        "tactile view and its recipient's above which the term acts (the detector's m1 is 0.3)",
+    )
 
     gap_weight: float = Field(
         0.0,
@@ -363,6 +380,14 @@ class LossConfig(BaseModel):
         if self.paste_margin > 0 and self.paste_share == 0:
             raise ValueError(
                 "paste_margin acts on the pasted pairs' hard negatives: set paste_share too"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _tactile_term_needs_pasted_pairs(self) -> LossConfig:
+        if self.paste_tactile_weight > 0 and self.paste_share == 0:
+            raise ValueError(
+                "paste_tactile_weight acts on the pasted pairs' tactile views: set paste_share too"
             )
         return self
 

@@ -19,6 +19,9 @@ With ``paste_margin`` the logits of each pasted pair against the pair it was mad
 negatives, :mod:`dataset.paste`) are raised by scale x margin before the softmax, CosFace's
 additive margin on those entries alone: the loss then asks for that much cosine between the two,
 where at a learned scale plain InfoNCE is content with a few hundredths.
+With ``paste_tactile_weight`` the same pairs are held apart within the touch too
+(:func:`pasted_tactile_hinge`): the anomaly detector compares tactile views with tactile views,
+which the cross-modal margin reaches only through the camera.
 With ``gap_weight`` the squared distance between the batch's mean vision and mean tactile
 embeddings is added (:func:`squared_modality_gap`): InfoNCE is blind to an offset between the two
 clouds, which the tasks' cross-modal comparisons are not. With ``local_gap_weight`` the spread
@@ -154,6 +157,16 @@ def _projection(features: int, width: int) -> nn.Sequential:
     )
 
 
+def pasted_tactile_hinge(tactile: torch.Tensor, rows: torch.Tensor, ceiling: float) -> torch.Tensor:
+    """The mean over ``rows`` ((P, 2): each pasted pair's row and its recipient's) of how far
+    the two tactile embeddings' cosine similarity rises above ``ceiling``; 0 with no rows."""
+    if len(rows) == 0:
+        return tactile.new_zeros(())
+    unit = tactile.float()  # the encoders' rows are unit-norm: the dot product is the cosine
+    similarity = (unit[rows[:, 0]] * unit[rows[:, 1]]).sum(-1)
+    return F.relu(similarity - ceiling).mean()
+
+
 def squared_modality_gap(vision: torch.Tensor, tactile: torch.Tensor) -> torch.Tensor:
     """The squared distance between the mean rows of (B, d) ``vision`` and ``tactile``."""
     return (vision.float().mean(0) - tactile.float().mean(0)).pow(2).sum()
@@ -233,6 +246,8 @@ class ContrastiveLoss(nn.Module):
             else:
                 self.vision_self_head = head
         self.paste_margin = config.paste_margin
+        self.paste_tactile_weight = config.paste_tactile_weight
+        self.paste_tactile_ceiling = config.paste_tactile_ceiling
         self.gap_weight = config.gap_weight
         self.local_gap_weight = config.local_gap_weight
         self.local_gap_neighbours = config.local_gap_neighbours
@@ -281,7 +296,8 @@ class ContrastiveLoss(nn.Module):
         copies' keys of the batch and the queues, each (vision, tactile), for MoCo's term in
         place of the batch's live one. ``dense``: the vision and tactile trunk maps and the
         pairs' correspondence, for the dense term (when its weight is set). ``pasted``: (P, 2)
-        rows of the batch, each pasted pair's and its recipient's, for ``paste_margin``. With
+        rows of the batch, each pasted pair's and its recipient's, for ``paste_margin`` and
+        ``paste_tactile_weight`` (that weight times :func:`pasted_tactile_hinge`). With
         ``gap_weight``, that weight times :func:`squared_modality_gap` of the batch; with
         ``local_gap_weight``, that weight times :func:`local_gap_spread`."""
         scale = self.scale()
@@ -291,6 +307,9 @@ class ContrastiveLoss(nn.Module):
         else:
             keys, queues = queued
             loss = queued_info_nce((vision, tactile), keys, queues, scale, self.symmetric, hard)
+        if self.paste_tactile_weight > 0 and pasted is not None:
+            hinge = pasted_tactile_hinge(tactile, pasted, self.paste_tactile_ceiling)
+            loss = loss + self.paste_tactile_weight * hinge
         if self.gap_weight > 0:
             loss = loss + self.gap_weight * squared_modality_gap(vision, tactile)
         if self.local_gap_weight > 0:

@@ -801,12 +801,14 @@ def check_queue_fits(config: TrainingConfig, train_pairs: int) -> None:
 def check_single_process_terms(config: TrainingConfig, ctx: DistContext) -> None:
     """Refuse under torchrun the terms made of one rank's batch: the dense term (computed on
     each rank's own cells, its heads, which DDP does not wrap, would drift apart from rank to
-    rank) and the pasted pairs' margin (its rows index one rank's batch, not the gathered one)."""
+    rank) and the pasted pairs' margin and tactile term (their rows index one rank's batch, not the
+    gathered one)."""
     if ctx.world <= 1:
         return
     why = {
         "dense_weight": "its heads would drift apart between ranks",
         "paste_margin": "its pasted rows index one rank's batch, not the gathered one",
+        "paste_tactile_weight": "its pasted rows index one rank's batch, not the gathered one",
     }
     for option, reason in why.items():
         if getattr(config.loss, option) > 0:

@@ -207,6 +207,11 @@ def test_backend_chosen_by_name_from_config(tmp_path: Path) -> None:
             "paste_share too",
         ),
         (
+            "[training.loss]\npaste_tactile_weight = 1.0\n",
+            r"training\.loss: .*paste_tactile_weight acts on the pasted pairs' tactile views: "
+            "set paste_share too",
+        ),
+        (
             "[training.loss]\npaste_share = 0.5\npaste_margin = 1.5\n",
             r"training\.loss\.paste_margin: Input should be less than or equal to 1",
         ),

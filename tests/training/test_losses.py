@@ -13,6 +13,7 @@ from training.losses import (
     dense_info_nce,
     info_nce,
     local_gap_spread,
+    pasted_tactile_hinge,
     squared_modality_gap,
 )
 
@@ -232,6 +233,30 @@ def test_the_queued_term_takes_the_margin_on_the_batch_s_keys() -> None:
     rows = [[1.0, 0.0, 0.9, 0.0], [0.0, 1.0, 0.8, 1.0], [0.9, 0.8, 1.0, 0.8]]
     expected = sum(ce([2.0 * x for x in row], k) for k, row in enumerate(rows)) / 3
     assert with_queue == pytest.approx(expected, abs=1e-5)
+
+
+def test_the_tactile_hinge_is_each_pasted_views_cosine_to_its_recipient_above_the_ceiling() -> None:
+    # pair 2 against pair 0: cosine 0.6; pair 1 against pair 0: cosine 0
+    rows = torch.tensor([[2, 0], [1, 0]])
+    assert pasted_tactile_hinge(PASTED_V, rows, 0.25).item() == pytest.approx(0.35 / 2)
+    assert pasted_tactile_hinge(PASTED_V, rows, -0.5).item() == pytest.approx((1.1 + 0.5) / 2)
+    assert pasted_tactile_hinge(PASTED_V, rows, 0.7).item() == 0.0
+    assert pasted_tactile_hinge(PASTED_V, torch.zeros(0, 2, dtype=torch.int64), 0.0).item() == 0
+
+
+def test_the_tactile_term_pushes_a_pasted_touch_from_its_recipients_and_spares_the_camera() -> None:
+    vision = PASTED_V.clone().requires_grad_(True)
+    tactile = PASTED_V.clone().requires_grad_(True)
+    plain_config = LossConfig(learnable_temperature=False, temperature=0.5, paste_share=0.5)
+    touch = ContrastiveLoss(plain_config.model_copy(update={"paste_tactile_weight": 2.0}))
+    plain = ContrastiveLoss(plain_config)
+    difference = touch(vision, tactile, pasted=PASTED) - plain(vision, tactile, pasted=PASTED)
+    assert difference.item() == pytest.approx(2.0 * 0.6)  # the ceiling defaults to 0
+    grad_v, grad_t = torch.autograd.grad(difference, (vision, tactile))
+    # descent lowers the pasted touch's cosine to its recipient's, and leaves the camera alone
+    assert -grad_t[2] @ tactile[0] < 0 and -grad_t[0] @ tactile[2] < 0
+    assert grad_v.abs().max() == 0 and grad_t[1].abs().max() == 0
+    assert touch(PASTED_V, PASTED_V).item() == pytest.approx(plain(PASTED_V, PASTED_V).item())
 
 
 IDENTITY = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])

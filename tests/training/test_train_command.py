@@ -588,14 +588,18 @@ def six_pair_batch(phase: Any, collected: Path) -> dict[str, Any]:
     return batch
 
 
-def test_the_trainer_puts_the_margin_on_each_pasted_pair_and_its_recipient(
-    collected: Path,
+@pytest.mark.parametrize("term", [{"paste_margin": 0.3}, {"paste_tactile_weight": 1.0}])
+def test_the_trainer_puts_the_pasted_terms_on_each_pasted_pair_and_its_recipient(
+    collected: Path, term: dict[str, float]
 ) -> None:
+    """The margin across the modalities and the hinge within the touch: the trainer's loss is
+    the module's on the batch with its pasted pairs and their rows, and above the plain one
+    (a pasted view starts out next to its recipient's)."""
     import torch
 
     from training.distributed import init_distributed
 
-    margin = seeded_phase({"paste_share": 0.5, "paste_margin": 0.3})
+    margin = seeded_phase({"paste_share": 0.5, **term})
     plain = seeded_phase({"paste_share": 0.5, "paste_margin": 0.0})
     batch = six_pair_batch(margin, collected)
     ctx = init_distributed()

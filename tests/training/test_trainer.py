@@ -370,6 +370,7 @@ def test_the_blur_reaches_training_views_only() -> None:
     [
         ({"dense_weight": 1.0}, "dense_weight"),
         ({"paste_share": 0.5, "paste_margin": 0.2}, "paste_margin"),
+        ({"paste_share": 0.5, "paste_tactile_weight": 1.0}, "paste_tactile_weight"),
     ],
 )
 def test_terms_of_one_ranks_batch_are_refused_under_torchrun_and_run_alone(
