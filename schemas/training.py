@@ -376,19 +376,11 @@ class LossConfig(BaseModel):
         return self
 
     @model_validator(mode="after")
-    def _margin_needs_pasted_pairs(self) -> LossConfig:
-        if self.paste_margin > 0 and self.paste_share == 0:
-            raise ValueError(
-                "paste_margin acts on the pasted pairs' hard negatives: set paste_share too"
-            )
-        return self
-
-    @model_validator(mode="after")
-    def _tactile_term_needs_pasted_pairs(self) -> LossConfig:
-        if self.paste_tactile_weight > 0 and self.paste_share == 0:
-            raise ValueError(
-                "paste_tactile_weight acts on the pasted pairs' tactile views: set paste_share too"
-            )
+    def _pasted_terms_need_pasted_pairs(self) -> LossConfig:
+        acts_on = {"paste_margin": "hard negatives", "paste_tactile_weight": "tactile views"}
+        for option, what in acts_on.items():
+            if getattr(self, option) > 0 and self.paste_share == 0:
+                raise ValueError(f"{option} acts on the pasted pairs' {what}: set paste_share too")
         return self
 
     @model_validator(mode="after")
