@@ -56,10 +56,10 @@ def test_the_two_stage_configs_continue_one_another() -> None:
 
 
 def test_the_blur_gap_config_changes_only_the_encoders_training() -> None:
-    """ops/quality/blur_gap.toml, the quality checkpoint (BENCHMARKS.md "The quality checkpoint:
-    blur_gap.toml remade from nothing"): cpu.toml's collection, networks, optimiser and rotation
-    network, with a 32-d latent, blurred views, margin-weighted relief pastes and the local gap
-    term over them."""
+    """ops/quality/blur_gap.toml, the previous quality checkpoint (BENCHMARKS.md "The previous
+    quality checkpoint: blur_gap.toml remade from nothing"): cpu.toml's collection, networks,
+    optimiser and rotation network, with a 32-d latent, blurred views, margin-weighted relief
+    pastes and the local gap term over them."""
     recipe = load_config(Settings, REPO / "ops" / "quality" / "cpu.toml", environ={})
     blur_gap = load_config(Settings, REPO / "ops" / "quality" / "blur_gap.toml", environ={})
     assert blur_gap.collector == recipe.collector and blur_gap.rig == recipe.rig
@@ -72,8 +72,9 @@ def test_the_blur_gap_config_changes_only_the_encoders_training() -> None:
 
 
 def test_the_paste_margin_config_changes_only_the_pasted_pairs_margin() -> None:
-    """ops/quality/paste_margin1.toml: blur_gap.toml with the pasted pairs' margin at the most
-    the config allows, and nothing else changed."""
+    """ops/quality/paste_margin1.toml, the quality checkpoint (BENCHMARKS.md "The quality
+    checkpoint: paste_margin1.toml remade from nothing"): blur_gap.toml with the pasted pairs'
+    margin at the most the config allows, and nothing else changed."""
     blur_gap = load_config(Settings, REPO / "ops" / "quality" / "blur_gap.toml", environ={})
     margin = load_config(Settings, REPO / "ops" / "quality" / "paste_margin1.toml", environ={})
     assert margin.training.loss.paste_margin == 1.0
