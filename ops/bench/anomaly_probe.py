@@ -7,9 +7,15 @@ embedded by the checkpoint's tactile encoder exactly as the task runner does
 (``tasks.perception``, against the round's no-contact frame) and compared, by cosine similarity,
 with the presses 18-40 mm of path before the first press whose footprint covers the target
 (ground truth): the median of those similarities is what the press scores. A detector with
-m1 = 0.3 stops where that stays below 0.3 (``tasks.primitives.AnomalyDetector`` also wants it
-confirmed), so the number to read is the lowest score **on** the target beside the lowest
-**off** it (10 mm or more from any covering press).
+m1 = 0.3 fires where that falls below 0.3, so the first number to read is the lowest score
+**on** the target beside the lowest **off** it (10 mm or more from any covering press).
+
+But a detector stops only once the fall is *confirmed* (``tasks.primitives.AnomalyDetector``):
+the median of the next 20 readings, taken at 20 % speed (0.2 mm apart at the paper's 1 cm/s and
+10 Hz), must stay below m1 too. A score that dips at one offset of the target in the footprint
+and climbs back a millimetre on is rejected. So the probe presses again every 0.2 mm over the
+target (and 4 mm either side) and reports the lowest median of 20 consecutive such presses: the
+detector can stop on the target only where that is below m1.
 
 The weights come from a published checkpoint (``--registry DIR [--version V]``) or from a
 training state file (``--state FILE --config TOML``: ``RUN/contrastive/state-*.safetensors`` of
@@ -49,10 +55,11 @@ from schemas.config import Settings, load_config
 from schemas.geometry import Pose
 from tasks.motion import look_at
 from tasks.perception import Perception
+from tasks.primitives import SLOW_SPEED
 from tasks.scene import EVAL_SEED_BASE, make_scene_rig
 from tasks.scoring import touches
 from tasks.sim_setups import sim_setup, sim_world
-from tasks.sliding import TaskSetup, footprint_m, rig_session
+from tasks.sliding import SlideConfig, TaskSetup, footprint_m, rig_session
 from training.trainer import network_state
 
 U8 = npt.NDArray[np.uint8]
@@ -62,6 +69,8 @@ STEP_M = 0.002
 REFERENCE_M = (0.018, 0.040)  # of path before the first press on the target
 FAR_M = 0.010
 FORCE_N = 20.0
+CONFIRM = 20  # readings (tasks.anomaly's n1)
+CONFIRM_STEP_M = SlideConfig().step_m * SLOW_SPEED  # 0.2 mm between confirmation readings
 
 
 def perception_from_state(state: Path, config_path: Path, root: Path) -> Perception:
@@ -73,20 +82,29 @@ def perception_from_state(state: Path, config_path: Path, root: Path) -> Percept
     return published_perception(root, f"probe-{state.stem}", config, networks)
 
 
-def path_points(setup: TaskSetup) -> list[tuple[float, float, float]]:
-    """(x, y, arc length) every STEP_M along the trial's path."""
+def path_points(setup: TaskSetup, step_m: float = STEP_M) -> list[tuple[float, float, float]]:
+    """(x, y, arc length) every ``step_m`` along the trial's path."""
     points = [setup.start, *setup.path]
     out: list[tuple[float, float, float]] = []
     done = 0.0
     for (ax, ay), (bx, by) in itertools.pairwise(points):
         length = math.dist((ax, ay), (bx, by))
-        s = math.ceil(done / STEP_M) * STEP_M - done
-        while s <= length:
+        k = math.ceil(done / step_m - 1e-9)
+        while (s := k * step_m - done) <= length:
             t = s / length
             out.append((ax + t * (bx - ax), ay + t * (by - ay), done + s))
-            s += STEP_M
+            k += 1
         done += length
     return out
+
+
+def lowest_confirmation_median(scores: F32, confirm: int = CONFIRM) -> float:
+    """The lowest median of ``confirm`` consecutive scores: what a confirmation that starts
+    anywhere along them would decide on (inf when there are fewer than ``confirm``)."""
+    if len(scores) < confirm:
+        return math.inf
+    windows = np.lib.stride_tricks.sliding_window_view(np.asarray(scores), confirm)
+    return float(np.median(windows, axis=1).min())
 
 
 def _unit_pooled(net: torch.nn.Module, inputs: torch.Tensor) -> F32:
@@ -129,32 +147,46 @@ def probe_scene(
         truth = rig.capabilities.ground_truth
         assert isinstance(truth, GroundTruth)
         background = world.round.tactile_background
-        embeddings, on_target, arcs = [], [], []
-        for x, y, arc in path_points(setup):
+
+        def press(x: float, y: float) -> tuple[F32, bool]:
+            """The embedding of a 20 N press at (x, y), and whether it covers the target."""
             z = world.pad_height_for_force(x, y, setup.yaw, FORCE_N)
             pose = Pose(x=x, y=y, z=z, yaw=setup.yaw)
             frame, _ = world.render_tactile(pose)
             if camera:
                 shot = look_at(rig, x, y, setup.yaw)
-                embeddings.append(camera_features(perception, shot.image, shot.mm_per_px, pooled))
+                embedding = camera_features(perception, shot.image, shot.mm_per_px, pooled)
             elif pooled:
-                embeddings.append(pooled_features(perception, frame, background))
+                embedding = pooled_features(perception, frame, background)
             else:
-                embeddings.append(perception.embed_tactile(frame, TACTILE_MM_PER_PX, background))
+                embedding = perception.embed_tactile(frame, TACTILE_MM_PER_PX, background)
             footprint = footprint_m(TactileFrame(frame, 0, TACTILE_MM_PER_PX))
-            on_target.append(touches(truth, pose, footprint, setup.targets))
-            arcs.append(arc)
-    e, on, s = np.stack(embeddings), np.asarray(on_target), np.asarray(arcs)
-    if not on.any():
-        raise SystemExit(f"{preset}: no press of the path covers the target")
-    first = s[on][0]
-    reference = (s >= first - REFERENCE_M[1]) & (s <= first - REFERENCE_M[0])
-    if reference.sum() < 3:
-        raise SystemExit(
-            f"{preset} seed {seed} trial {trial}: fewer than 3 presses 18-40 mm before the "
-            "target; try another --trial (its path starts elsewhere)"
-        )
-    score = np.median(e @ e[reference].T, axis=1)
+            return embedding, touches(truth, pose, footprint, setup.targets)
+
+        points = path_points(setup)
+        pressed = [press(x, y) for x, y, _ in points]
+        e = np.stack([embedding for embedding, _ in pressed])
+        on = np.asarray([covers for _, covers in pressed])
+        s = np.asarray([arc for _, _, arc in points])
+        if not on.any():
+            raise SystemExit(f"{preset}: no press of the path covers the target")
+        first, last = s[on][0], s[on][-1]
+        reference = (s >= first - REFERENCE_M[1]) & (s <= first - REFERENCE_M[0])
+        if reference.sum() < 3:
+            raise SystemExit(
+                f"{preset} seed {seed} trial {trial}: fewer than 3 presses 18-40 mm before the "
+                "target; try another --trial (its path starts elsewhere)"
+            )
+        # the confirmation's spacing over the target and one confirmation run either side
+        run_m = CONFIRM * CONFIRM_STEP_M
+        fine = [
+            press(x, y)[0]
+            for x, y, arc in path_points(setup, CONFIRM_STEP_M)
+            if first - run_m <= arc <= last + run_m
+        ]
+    references = e[reference]
+    score = np.median(e @ references.T, axis=1)
+    fine_score = np.median(np.stack(fine) @ references.T, axis=1)
     far = np.min(np.abs(s[:, None] - s[on][None, :]), axis=1) >= FAR_M
     return {
         "scene": preset,
@@ -162,6 +194,7 @@ def probe_scene(
         "trial": trial,
         "presses": len(s),
         "on_target_min": round(float(score[on].min()), 3),
+        "on_target_confirmed_min": round(lowest_confirmation_median(fine_score), 3),
         "off_target_median": round(float(np.median(score[far])), 3),
         "off_target_min": round(float(score[far].min()), 3),
     }
@@ -201,7 +234,9 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 print(
                     f"{preset} seed {args.seed} trial {args.trial}: {row['presses']} presses; "
-                    f"on the target lowest {row['on_target_min']}; off it median "
+                    f"on the target lowest {row['on_target_min']}, confirmed (lowest median of "
+                    f"{CONFIRM} presses {CONFIRM_STEP_M * 1000:.1f} mm apart) "
+                    f"{row['on_target_confirmed_min']}; off it median "
                     f"{row['off_target_median']}, lowest {row['off_target_min']}",
                     flush=True,
                 )
