@@ -25,7 +25,7 @@ it trains. ``--pooled`` compares the tactile trunk's pooled features instead of 
 point at the path's yaw (the collector's placement, ``tasks.motion.look_at``), its central view
 embedded by the vision encoder (with ``--pooled``, its trunk's pooled features): whether the
 camera's encoder tells the target from its path, where the gel's may not.
-Printed: one line a scene.
+Printed: one line a scene and trial (``--trial 0 1 2``: three trials' paths).
 
 Usage: .venv/bin/python ops/bench/anomaly_probe.py --registry DATA/checkpoints
        .venv/bin/python ops/bench/anomaly_probe.py --state STATE --config ops/quality/cpu.toml
@@ -208,7 +208,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", type=Path, help="the training config (with --state)")
     parser.add_argument("--scenes", nargs="+", default=list(SCENES))
     parser.add_argument("--seed", type=int, default=EVAL_SEED_BASE)
-    parser.add_argument("--trial", type=int, default=0, help="the anomaly trial whose path")
+    parser.add_argument(
+        "--trial", type=int, nargs="+", default=[0], help="the anomaly trials whose paths"
+    )
     parser.add_argument(
         "--pooled", action="store_true", help="the trunk's pooled features, not the embedding"
     )
@@ -227,13 +229,13 @@ def main(argv: list[str] | None = None) -> int:
             perception = Perception.from_registry(args.registry, args.version, Path(tmp))
         else:
             parser.error("give --registry DIR or --state FILE --config TOML")
-        for preset in args.scenes:
-            row = probe_scene(perception, preset, args.seed, args.pooled, args.trial, args.camera)
+        for preset, trial in itertools.product(args.scenes, args.trial):
+            row = probe_scene(perception, preset, args.seed, args.pooled, trial, args.camera)
             if args.json:
                 print(json.dumps(row), flush=True)
             else:
                 print(
-                    f"{preset} seed {args.seed} trial {args.trial}: {row['presses']} presses; "
+                    f"{preset} seed {args.seed} trial {trial}: {row['presses']} presses; "
                     f"on the target lowest {row['on_target_min']}, confirmed (lowest median of "
                     f"{CONFIRM} presses {CONFIRM_STEP_M * 1000:.1f} mm apart) "
                     f"{row['on_target_confirmed_min']}; off it median "
