@@ -73,6 +73,10 @@ CONFIRM = 20  # readings (tasks.anomaly's n1)
 CONFIRM_STEP_M = SlideConfig().step_m * SLOW_SPEED  # 0.2 mm between confirmation readings
 
 
+class ProbeError(Exception):
+    """A trial's path that the probe cannot score (no reference presses, no target)."""
+
+
 def perception_from_state(state: Path, config_path: Path, root: Path) -> Perception:
     """A checkpoint of the config's model spec with the state's tactile and vision weights
     (loading it refuses weights of another model)."""
@@ -169,11 +173,11 @@ def probe_scene(
         on = np.asarray([covers for _, covers in pressed])
         s = np.asarray([arc for _, _, arc in points])
         if not on.any():
-            raise SystemExit(f"{preset}: no press of the path covers the target")
+            raise ProbeError(f"{preset} trial {trial}: no press of the path covers the target")
         first, last = s[on][0], s[on][-1]
         reference = (s >= first - REFERENCE_M[1]) & (s <= first - REFERENCE_M[0])
         if reference.sum() < 3:
-            raise SystemExit(
+            raise ProbeError(
                 f"{preset} seed {seed} trial {trial}: fewer than 3 presses 18-40 mm before the "
                 "target; try another --trial (its path starts elsewhere)"
             )
@@ -230,7 +234,11 @@ def main(argv: list[str] | None = None) -> int:
         else:
             parser.error("give --registry DIR or --state FILE --config TOML")
         for preset, trial in itertools.product(args.scenes, args.trial):
-            row = probe_scene(perception, preset, args.seed, args.pooled, trial, args.camera)
+            try:
+                row = probe_scene(perception, preset, args.seed, args.pooled, trial, args.camera)
+            except ProbeError as error:  # one trial's path; the others still tell
+                print(f"skipped: {error}", file=sys.stderr, flush=True)
+                continue
             if args.json:
                 print(json.dumps(row), flush=True)
             else:
