@@ -1,12 +1,15 @@
 """Entry point of the ``ssvtp`` command.
 
 Each subcommand lives in :mod:`ssvtp.commands` as a module with ``register(subparsers)``; errors we
-raise on purpose become a one-line message and exit status 2, never a traceback.
+raise on purpose become a one-line message and exit status 2, never a traceback. A full disk,
+which no user input causes and any long job can meet, is one line and status 1 as well: the
+user frees space and runs the command again (a training run resumes from its last saved state).
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import sys
 from collections.abc import Sequence
@@ -47,6 +50,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SsvtpError as err:
         print(f"ssvtp: error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:
+        if err.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        where = f" writing {err.filename}" if err.filename else ""
+        print(
+            f"ssvtp: error: no space left on the device{where}; free some and run the same "
+            "command again (a training run resumes from its last saved state)",
+            file=sys.stderr,
+        )
+        return 1
     except KeyboardInterrupt:
         print("ssvtp: interrupted", file=sys.stderr)
         return 130

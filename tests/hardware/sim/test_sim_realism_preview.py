@@ -1,4 +1,5 @@
-"""Realism against real DIGIT frames (skipped without them) and the preview contact sheet."""
+"""Realism against real DIGIT frames (skipped without them), the preview contact sheet, and the
+CLI's line for a full disk (met writing the preview)."""
 
 from __future__ import annotations
 
@@ -85,3 +86,15 @@ def test_preview_cli(tmp_path: Path) -> None:
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=repo)
     assert proc.returncode == 0, proc.stderr
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs Linux's /dev/full")
+def test_a_full_disk_is_one_line_and_status_1_not_a_traceback() -> None:
+    # /dev/full answers every write with ENOSPC, as a full disk does
+    cmd = [sys.executable, "-m", "ssvtp.cli", "sim", "preview", "--out", "/dev/full"]
+    repo = Path(__file__).resolve().parents[3]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=repo)
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "no space left on the device" in lines[0], proc.stderr
